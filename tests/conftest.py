@@ -1,0 +1,41 @@
+"""Shared fixtures. Tests run against the emulator; ``--port URL`` adds a real robot."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--port", default=None, help="a real robot's URL, e.g. /dev/ttyUSB0 (hardware tests)"
+    )
+
+
+@pytest.fixture
+def hardware_port(request: pytest.FixtureRequest) -> str:
+    port = request.config.getoption("--port")
+    if not port:
+        pytest.skip("no --port given: hardware test")
+    return str(port)
+
+
+@pytest.fixture(autouse=True)
+def no_leaked_threads():
+    """Fail a test that leaves a non-daemon or p3dx-named thread running."""
+    before = set(threading.enumerate())
+    yield
+    deadline = 2.0
+    import time
+
+    end = time.monotonic() + deadline
+    while True:
+        leaked = [
+            t for t in threading.enumerate()
+            if t not in before and t.is_alive() and t.name.startswith("p3dx")
+        ]
+        if not leaked or time.monotonic() > end:
+            break
+        time.sleep(0.02)
+    assert not leaked, f"threads leaked: {[t.name for t in leaked]}"

@@ -1,0 +1,1 @@
+"""The ``p3dx`` command line: ``cli.py`` dispatches to one module per subcommand."""
