@@ -1,0 +1,351 @@
+"""ARCOS framing and client commands: checksum, packets, command arguments, the deframer.
+
+Layer: ``p3dx.protocol`` (sans-I/O). Bytes in, values out, and back; no ports, clocks,
+threads or logging. Facts from docs/arcos-protocol.md §1 (framing, argument encoding,
+checksum, how receivers resync). Raises only :class:`~p3dx.errors.ProtocolError`
+subclasses for bad bytes or unencodable values (and ``TypeError`` for arguments of the
+wrong Python type).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from p3dx.errors import ChecksumError, FrameError, ProtocolError
+from p3dx.protocol.constants import (
+    HEADER,
+    HEADER1,
+    MAX_BODY,
+    MAX_COUNT,
+    MAX_STRING_ARG,
+    MIN_COUNT,
+    ArgType,
+    Command,
+)
+
+_INT = int(ArgType.INT)
+_NINT = int(ArgType.NINT)
+_STR = int(ArgType.STR)
+_SETO = int(Command.SETO)
+
+Buffer = bytes | bytearray | memoryview
+"""Any bytes-like object the codec accepts as input."""
+
+
+def checksum(body: Buffer) -> int:
+    """ARCOS checksum of ``body`` (the command/type byte through the last payload byte).
+
+    Sum of big-endian 16-bit words modulo 2**16; an odd last byte is XORed into the low
+    byte (docs §1.3). Returns 0..65535; it goes on the wire high byte first.
+    """
+    n = len(body)
+    even = n & ~1
+    total = ((sum(body[0:even:2]) << 8) + sum(body[1:even:2])) & 0xFFFF
+    if n & 1:
+        total ^= body[n - 1]
+    return total
+
+
+def encode_packet(body: Buffer) -> bytes:
+    """Frame ``body`` (type/command byte + payload): header, count, body, checksum.
+
+    Raises:
+        FrameError: ``body`` is empty or longer than 247 bytes (count would pass 249).
+    """
+    n = len(body)
+    if not 1 <= n <= MAX_BODY:
+        raise FrameError(f"packet body must be 1..{MAX_BODY} bytes, got {n}")
+    cs = checksum(body)
+    return HEADER + bytes((n + 2,)) + bytes(body) + bytes((cs >> 8, cs & 0xFF))
+
+
+def unframe(packet: Buffer) -> tuple[int, bytes]:
+    """Check one whole packet and return ``(type_or_command_byte, payload)``.
+
+    Raises:
+        FrameError: no FA FB header, a count outside 3..249, or a length that does not
+            match the count.
+        ChecksumError: the checksum does not match the body.
+    """
+    n = len(packet)
+    if n < MIN_COUNT + 3 or packet[0] != HEADER1 or packet[1] != 0xFB:
+        raise FrameError(
+            f"not an ARCOS packet (need FA FB + count, got {bytes(packet[:3]).hex(' ')})"
+        )
+    count = packet[2]
+    if not MIN_COUNT <= count <= MAX_COUNT:
+        raise FrameError(f"byte count {count} outside {MIN_COUNT}..{MAX_COUNT}")
+    if n != count + 3:
+        raise FrameError(f"byte count {count} says {count + 3} bytes, packet has {n}")
+    body = packet[3 : n - 2]
+    want = (packet[n - 2] << 8) | packet[n - 1]
+    got = checksum(body)
+    if got != want:
+        raise ChecksumError(f"checksum {want:04X} on the wire, body sums to {got:04X}")
+    return packet[3], bytes(body[1:])
+
+
+def encode_command(cmd: int, arg: int | Buffer | None = None, *, nul: bool = False) -> bytes:
+    """Encode a client command packet.
+
+    Args:
+        cmd: command number 0..255 (a :class:`Command` or a plain int).
+        arg: ``None`` for no argument; an int -65535..65535, sent as a sign byte
+            (0x3B / 0x1B) plus the unsigned magnitude LE (docs §1.2); or bytes, sent as
+            0x2B, a length byte and the bytes (at most 199, ARIA's limit).
+        nul: for a bytes argument, append a NUL after the bytes as ARIA's ``comStr``
+            does (not counted in the length byte).
+
+    Raises:
+        ProtocolError: ``cmd`` or ``arg`` out of range.
+        TypeError: ``arg`` is not None, an int or bytes-like (a ``str`` must be encoded
+            to bytes first).
+    """
+    if not isinstance(cmd, int) or not 0 <= cmd <= 255:
+        raise ProtocolError(f"command number must be 0..255, got {cmd!r}")
+    if arg is None:
+        body = bytes((cmd,))
+    elif isinstance(arg, int):
+        if arg >= 0:
+            if arg > 0xFFFF:
+                raise ProtocolError(f"int argument must be within ±65535, got {arg}")
+            body = bytes((cmd, _INT, arg & 0xFF, arg >> 8))
+        else:
+            mag = -arg
+            if mag > 0xFFFF:
+                raise ProtocolError(f"int argument must be within ±65535, got {arg}")
+            body = bytes((cmd, _NINT, mag & 0xFF, mag >> 8))
+    elif isinstance(arg, bytes | bytearray | memoryview):
+        data = bytes(arg)
+        if len(data) > MAX_STRING_ARG:
+            raise ProtocolError(
+                f"string argument must be at most {MAX_STRING_ARG} bytes, got {len(data)}"
+            )
+        body = bytes((cmd, _STR, len(data))) + data + (b"\x00" if nul else b"")
+    else:
+        raise TypeError(f"command argument must be None, int or bytes, not {type(arg).__name__}")
+    return encode_packet(body)
+
+
+@dataclass(frozen=True, slots=True)
+class DecodedCommand:
+    """A client command as the robot side reads it (wire units).
+
+    Attributes:
+        command: the command number (compare with :class:`Command`).
+        arg_type: the first payload byte (0x3B, 0x1B, 0x2B, or any stray byte), or
+            ``None`` for a bare command.
+        value: for 0x3B/0x1B with at least two value bytes, the signed value
+            (±unsigned magnitude); ``None`` otherwise, e.g. p2os's ``SETO 0x3B``.
+        data: for 0x2B, the length-prefixed bytes (clipped to the payload, so never
+            read past it); an ARIA trailing NUL is not included. ``None`` otherwise.
+        raw_payload: every byte after the command byte, as received.
+    """
+
+    command: int
+    arg_type: int | None
+    value: int | None
+    data: bytes | None
+    raw_payload: bytes
+
+    @property
+    def name(self) -> str:
+        """The command's name (``"VEL"``), or ``"CMD<n>"`` for an unknown number."""
+        try:
+            return Command(self.command).name
+        except ValueError:
+            return f"CMD{self.command}"
+
+    def int16_args(self) -> tuple[int, ...]:
+        """The payload after the type byte read as consecutive signed int16 LE values.
+
+        MobileSim's SETO form carries x, y, th this way. An odd trailing byte is ignored.
+        """
+        p = self.raw_payload
+        return tuple(
+            int.from_bytes(p[i : i + 2], "little", signed=True) for i in range(1, len(p) - 1, 2)
+        )
+
+    @property
+    def seto_pose(self) -> tuple[int, int, int] | None:
+        """For SETO with x, y, th (MobileSim form: type byte + three int16), the raw
+        (x, y, th) in XPOS/YPOS/THPOS units; ``None`` for a plain SETO (reset to 0, 0, 0)."""
+        if self.command != _SETO or len(self.raw_payload) < 7:
+            return None
+        x, y, th = self.int16_args()[:3]
+        return x, y, th
+
+
+def decode_command(packet: Buffer) -> DecodedCommand:
+    """Decode a client command packet, accepting every form of docs §1.2.
+
+    Bare commands, ints (0x3B/0x1B + magnitude), ARIA's ``int 1`` on OPEN/CLOSE/CONFIG,
+    p2os's type byte with no value (``value`` is then ``None``), MobileSim's SETO with
+    three int16s (see :attr:`DecodedCommand.seto_pose`), and strings with or without
+    ARIA's trailing NUL. Never reads past the payload.
+
+    Raises:
+        FrameError: bad header, count or length.
+        ChecksumError: bad checksum.
+    """
+    cmd, payload = unframe(packet)
+    n = len(payload)
+    if n == 0:
+        return DecodedCommand(cmd, None, None, None, payload)
+    kind = payload[0]
+    value: int | None = None
+    data: bytes | None = None
+    if kind in (_INT, _NINT):
+        if n >= 3:
+            mag = payload[1] | (payload[2] << 8)
+            value = mag if kind == _INT else -mag
+    elif kind == _STR:
+        data = payload[2 : 2 + payload[1]] if n >= 2 else b""
+    return DecodedCommand(cmd, kind, value, data, payload)
+
+
+def vel2_word(left_units: int, right_units: int) -> int:
+    """ARIA's VEL2 argument: left wheel in the high byte, right in the low byte (§7.3).
+
+    Args:
+        left_units, right_units: wheel speeds in Vel2Divisor units (20 mm/s on a P3-DX),
+            -128..128 each (ARIA's clamp; +128 goes out as 0x80 and reads back as -128).
+
+    Returns:
+        The word as a C ``short`` (-32768..32767), ready for :func:`encode_command`.
+
+    Raises:
+        ProtocolError: a value outside -128..128.
+    """
+    for name, v in (("left", left_units), ("right", right_units)):
+        if not -128 <= v <= 128:
+            raise ProtocolError(f"VEL2 {name} wheel must be -128..128 units, got {v}")
+    word = ((left_units & 0xFF) << 8) + (right_units & 0xFF)
+    return word - 0x10000 if word >= 0x8000 else word
+
+
+def vel2_split(value: int) -> tuple[int, int]:
+    """Split a decoded VEL2 value into signed ``(left_units, right_units)``, as MobileSim does.
+
+    The value's low 16 bits are taken (so both ±magnitude forms work); right = signed low
+    byte, left = signed high byte.
+    """
+    word = value & 0xFFFF
+    lo = word & 0xFF
+    hi = word >> 8
+    return (hi - 256 if hi >= 128 else hi), (lo - 256 if lo >= 128 else lo)
+
+
+class Deframer:
+    """Incremental ARCOS deframer: bytes in, whole verified packets out (pymodbus style).
+
+    ``feed(chunk)`` returns every complete packet (header to checksum, as ``bytes``) that
+    the bytes so far contain, and keeps the remainder. It hunts for FA FB, trusts the count
+    byte, and verifies the checksum. On a count outside 3..249 (``bad_lengths``) or a bad
+    checksum (``bad_checksums``) it resyncs at the byte after that packet's FA, so a real
+    packet hidden inside a bad one is still found. Memory is bounded: after each call at
+    most one partial packet (< 252 bytes) is held. Counters: ``bytes_skipped`` (bytes that
+    were not part of a good packet), ``packets`` (good packets), ``truncated`` (partial
+    packets dropped by :meth:`flush`). ``feed`` never raises on any byte values.
+
+    Invariant: bytes fed == bytes in returned packets + ``bytes_skipped`` + ``pending``.
+    """
+
+    __slots__ = ("_buf", "bad_checksums", "bad_lengths", "bytes_skipped", "packets", "truncated")
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self.bytes_skipped = 0
+        self.bad_checksums = 0
+        self.bad_lengths = 0
+        self.packets = 0
+        self.truncated = 0
+
+    @property
+    def pending(self) -> int:
+        """Bytes held back waiting for the rest of a packet (always < 252)."""
+        return len(self._buf)
+
+    def feed(self, chunk: Buffer) -> list[bytes]:
+        """Add ``chunk`` and return the complete, checksum-verified packets now available."""
+        buf = self._buf
+        buf += chunk
+        out: list[bytes] = []
+        n = len(buf)
+        pos = 0
+        skipped = 0
+        while True:
+            i = buf.find(HEADER, pos)
+            if i < 0:
+                # Keep a trailing FA: it may be the first half of the next header.
+                keep = 1 if n > pos and buf[n - 1] == HEADER1 else 0
+                skipped += n - pos - keep
+                pos = n - keep
+                break
+            skipped += i - pos
+            pos = i
+            if n - pos < 3:
+                break
+            count = buf[pos + 2]
+            if count < MIN_COUNT or count > MAX_COUNT:
+                self.bad_lengths += 1
+                skipped += 1
+                pos += 1
+                continue
+            end = pos + count + 3
+            if end > n:
+                break
+            body = buf[pos + 3 : end - 2]
+            blen = len(body)
+            even = blen & ~1
+            cs = ((sum(body[0:even:2]) << 8) + sum(body[1:even:2])) & 0xFFFF
+            if blen & 1:
+                cs ^= body[blen - 1]
+            if cs != (buf[end - 2] << 8) | buf[end - 1]:
+                self.bad_checksums += 1
+                skipped += 1
+                pos += 1
+                continue
+            out.append(bytes(buf[pos:end]))
+            pos = end
+        if pos:
+            del buf[:pos]
+        self.bytes_skipped += skipped
+        self.packets += len(out)
+        return out
+
+    def flush(self) -> list[bytes]:
+        """Give up on any partial packet (call after a silence, as ARIA does after 100 ms).
+
+        Drops the incomplete packet at the head of the buffer (counted in ``truncated``
+        and ``bytes_skipped``), rescans what follows it, and repeats until nothing is
+        pending. Returns the complete packets the rescans found.
+        """
+        out: list[bytes] = []
+        buf = self._buf
+        while buf:
+            if buf.startswith(HEADER):
+                self.truncated += 1
+            del buf[:1]
+            self.bytes_skipped += 1
+            out.extend(self.feed(b""))
+        return out
+
+    def reset(self) -> None:
+        """Drop pending bytes (counted as skipped) without touching the other counters."""
+        self.bytes_skipped += len(self._buf)
+        self._buf.clear()
+
+
+__all__ = [
+    "Buffer",
+    "DecodedCommand",
+    "Deframer",
+    "checksum",
+    "decode_command",
+    "encode_command",
+    "encode_packet",
+    "unframe",
+    "vel2_split",
+    "vel2_word",
+]
