@@ -1,0 +1,475 @@
+"""The SIP-clocked 10 Hz control loop (DESIGN.md §5, §7) over a ``RobotPort``.
+
+Layer: controller. It talks to a robot only through the :class:`RobotPort` protocol
+(``p3dx.Robot`` fits it) and imports nothing from ``p3dx``. Each SIP wakes the loop, which
+reads the state, evaluates the law and commands the robot at once; there is no sleep, so
+the robot's SIP stream is the clock. Reference time is ``state.t_s`` minus the first SIP's
+``t_s``: real time on a robot, emulated time in lockstep, and lost SIPs are skipped over in
+time, not in count.
+
+Safety: on every way out (duration reached, stale SIPs or lost link, e-stop, motors off,
+any exception, Ctrl-C, SIGTERM via :func:`sigterm_raises`) the first thing done is
+``robot.stop()`` (VEL 0 / RVEL 0). Closing the link (CLOSE) is the caller's job, through
+the robot's context manager::
+
+    with p3dx.connect(url) as robot, sigterm_raises(), RunLog(out) as runlog:
+        robot.enable_motors()
+        result = ControlLoop(robot, tracker, trajectory, on_cycle=runlog.write).run()
+    runlog.write_summary(result, settings)
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from types import FrameType
+from typing import NamedTuple, Protocol
+
+import numpy as np
+
+from controller.geometry import poi_velocity
+from controller.laws import RefLike, Tracker
+
+log = logging.getLogger(__name__)
+
+DEFAULT_PERIOD_S = 0.1
+DEFAULT_STALE_S = 0.5
+#: A difference between requested and sent command larger than this counts as a saturation:
+#: above half the wire quantum (VEL: 1 mm/s, RVEL: 1 deg/s), so rounding alone never counts.
+DEFAULT_SATURATION_TOL = (1e-3, math.radians(1.0))
+
+
+# --- what the loop needs from a robot ------------------------------------------------
+class StateLike(Protocol):
+    """The parts of ``p3dx.RobotState`` the loop reads (SI units, axle centre, odometry frame)."""
+
+    @property
+    def t_s(self) -> float:
+        """Receive time (s) by the robot's injected clock."""
+        ...
+
+    @property
+    def x_m(self) -> float:
+        """Axle-centre x (m)."""
+        ...
+
+    @property
+    def y_m(self) -> float:
+        """Axle-centre y (m)."""
+        ...
+
+    @property
+    def theta_rad(self) -> float:
+        """Heading (rad)."""
+        ...
+
+    @property
+    def v_m_s(self) -> float:
+        """Measured linear velocity (m/s)."""
+        ...
+
+    @property
+    def omega_rad_s(self) -> float:
+        """Measured angular velocity (rad/s)."""
+        ...
+
+    @property
+    def battery_v(self) -> float:
+        """Battery (V)."""
+        ...
+
+    @property
+    def motors_enabled(self) -> bool:
+        """FLAGS bit 0."""
+        ...
+
+    @property
+    def estop(self) -> bool:
+        """The red STOP button is pressed."""
+        ...
+
+
+class RobotPort(Protocol):
+    """The robot as the loop sees it; ``p3dx.Robot`` satisfies it."""
+
+    def wait_sip(self, timeout_s: float, /) -> StateLike:
+        """The next SIP not yet returned; raises ``TimeoutError`` after ``timeout_s`` s."""
+        ...
+
+    def set_velocity(self, v_m_s: float, omega_rad_s: float, /) -> tuple[float, float]:
+        """Command ``(v m/s, omega rad/s)``; returns what was sent after clamping."""
+        ...
+
+    def stop(self) -> None:
+        """VEL 0 / RVEL 0."""
+        ...
+
+
+class RefSource(Protocol):
+    """A trajectory: the reference at run time ``t`` (s) (``controller.trajectories``)."""
+
+    def at(self, t: float) -> RefLike:
+        """``(x_d m, y_d m, xdot_d m/s, ydot_d m/s)`` at ``t`` s."""
+        ...
+
+
+# --- outcome ------------------------------------------------------------------------
+class ExitReason(enum.Enum):
+    """Why a run ended; ``value`` is the short text used in reports and summary.json."""
+
+    COMPLETED = "completed"
+    LINK_LOST = "link lost"
+    ESTOP = "e-stop pressed"
+    MOTORS_DISABLED = "motors disabled"
+    INTERRUPTED = "interrupted"
+    TERMINATED = "terminated"
+    ERROR = "error"
+
+    @property
+    def exit_code(self) -> int:
+        """Process exit code: 0 completed, 130 Ctrl-C, 143 SIGTERM, 1 otherwise."""
+        return {"completed": 0, "interrupted": 130, "terminated": 143}.get(self.value, 1)
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived (raised by :func:`sigterm_raises`; a BaseException like Ctrl-C)."""
+
+
+@contextmanager
+def sigterm_raises() -> Iterator[bool]:
+    """Turn SIGTERM into :class:`Terminated` inside the block; restore the old handler after.
+
+    Yields ``True`` if the handler was installed, ``False`` when not in the main thread
+    (Python lets only the main thread set signal handlers; nothing changes then).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield False
+        return
+
+    def _raise(signum: int, frame: FrameType | None) -> None:
+        raise Terminated(f"signal {signal.Signals(signum).name}")
+
+    old = signal.signal(signal.SIGTERM, _raise)
+    try:
+        yield True
+    finally:
+        signal.signal(signal.SIGTERM, old if old is not None else signal.SIG_DFL)
+
+
+class CycleRow(NamedTuple):
+    """One control cycle, as log.csv records it (DESIGN.md §8); units in the names."""
+
+    t_s: float  # reference time from the first SIP
+    x_m: float  # axle-centre pose from the SIP
+    y_m: float
+    psi_rad: float
+    xp_m: float  # point of interest
+    yp_m: float
+    xd_m: float  # reference and its velocity
+    yd_m: float
+    xdot_d_m_s: float
+    ydot_d_m_s: float
+    ex_m: float  # errors
+    ey_m: float
+    e_m: float
+    kx_1_s: float  # gains
+    ky_1_s: float
+    nux_m_s: float  # compensations k e
+    nuy_m_s: float
+    u_ref_m_s: float  # law output
+    w_ref_rad_s: float
+    u_cmd_m_s: float  # sent, after the robot's clamping
+    w_cmd_rad_s: float
+    u_meas_m_s: float  # measured, from the SIP
+    w_meas_rad_s: float
+    vpx_m_s: float  # measured point-of-interest velocity C(psi) [u, w]
+    vpy_m_s: float
+    battery_v: float
+    latency_ms: float  # SIP returned -> command written, by the injected wall clock
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What a run did and why it ended.
+
+    ``reason`` is ``exit.value``, with the exception for errors (``"error: ValueError: ..."``);
+    ``detail`` is a one-line sentence for people. Times in s.
+    """
+
+    exit: ExitReason
+    reason: str
+    detail: str
+    cycles: int
+    t_end_s: float
+    overruns: int
+    saturations: int
+    lost_sips: int
+    sip_gaps: int
+    latency_p50_s: float | None
+    latency_p99_s: float | None
+    latency_max_s: float | None
+    faults_seen: tuple[str, ...]
+    stop_error: str | None
+    exception: BaseException | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def exit_code(self) -> int:
+        """0 completed, 130 interrupted, 143 terminated, 1 for every robot/link/data failure."""
+        return self.exit.exit_code
+
+
+@dataclass
+class _Stats:
+    cycles: int = 0
+    t_end: float = 0.0
+    overruns: int = 0
+    saturations: int = 0
+    lost: int = 0
+    gaps: int = 0
+    phase: str = "first SIP"
+    latencies: list[float] = field(default_factory=list)
+    faults: list[str] = field(default_factory=list)
+
+
+def _named_like(exc: BaseException, name: str) -> bool:
+    # p3dx.errors.EStopError / MotorsDisabledError, recognised without importing p3dx.
+    return any(cls.__name__ == name for cls in type(exc).__mro__)
+
+
+class ControlLoop:
+    """Run a law on a robot, one cycle per SIP, until the duration or a reason to stop.
+
+    Args:
+        robot: the robot (its motors enabled by the caller).
+        tracker: the law (:class:`controller.laws.FuzzyTracker` or ``TanhTracker``).
+        trajectory: the reference; ``.at(t)`` with ``t`` s from the first SIP.
+        duration_s: run length (s); default ``trajectory.default_duration``.
+        period_s: the SIP period (s), for lost-SIP and overrun counts.
+        stale_s: the longest wait for a SIP (s) before stopping with "link lost".
+        wall_clock: monotonic seconds for latency and overruns (inject a fake in tests).
+        on_cycle: called with each :class:`CycleRow` (e.g. ``RunLog.write``); an exception
+            from it ends the run like any other.
+        saturation_tol: ``(m/s, rad/s)`` differences that count as the robot clamping.
+
+    Raises:
+        ValueError: a period, stale limit or duration that is not a finite positive number.
+    """
+
+    def __init__(
+        self,
+        robot: RobotPort,
+        tracker: Tracker,
+        trajectory: RefSource,
+        *,
+        duration_s: float | None = None,
+        period_s: float = DEFAULT_PERIOD_S,
+        stale_s: float = DEFAULT_STALE_S,
+        wall_clock: Callable[[], float] = time.monotonic,
+        on_cycle: Callable[[CycleRow], object] | None = None,
+        saturation_tol: tuple[float, float] = DEFAULT_SATURATION_TOL,
+    ) -> None:
+        if duration_s is None:
+            duration_s = float(getattr(trajectory, "default_duration", math.nan))
+        for name, value in (("duration_s", duration_s), ("period_s", period_s),
+                            ("stale_s", stale_s)):  # fmt: skip
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"control loop: need {name} finite and > 0 (got {value!r})")
+        self.robot = robot
+        self.tracker = tracker
+        self.trajectory = trajectory
+        self.duration_s = float(duration_s)
+        self.period_s = float(period_s)
+        self.stale_s = float(stale_s)
+        self.wall_clock = wall_clock
+        self.on_cycle = on_cycle
+        self.saturation_tol = saturation_tol
+
+    def settings(self) -> dict[str, object]:
+        """JSON-ready loop, law and trajectory settings, for summary.json."""
+        out: dict[str, object] = {
+            "duration_s": self.duration_s,
+            "period_s": self.period_s,
+            "stale_s": self.stale_s,
+        }
+        describe = getattr(self.tracker, "describe", None)
+        if callable(describe):
+            out["controller"] = describe()
+        describe = getattr(self.trajectory, "describe", None)
+        if callable(describe):
+            out["trajectory"] = describe()
+        return out
+
+    # -- the run --
+    def run(self) -> RunResult:
+        """Drive until done; always ``robot.stop()`` first on the way out.
+
+        Returns the :class:`RunResult`; failures, Ctrl-C and SIGTERM are reported in it, not
+        raised. ``SystemExit`` and other non-``Exception`` BaseExceptions are re-raised
+        after the stop.
+        """
+        st = _Stats()
+        exc_seen: BaseException | None = None
+        try:
+            kind, detail = self._cycles(st)
+        except BaseException as exc:
+            stop_error = self._stop()  # FIRST, before anything else
+            exc_seen = exc
+            classified, detail = self._classify(exc, st)
+            if classified is None:
+                raise
+            kind = classified
+        else:
+            stop_error = self._stop()  # FIRST, before anything else
+        if kind is not ExitReason.COMPLETED:
+            st.faults.append(f"{detail} (t={st.t_end:.2f} s)")
+        if st.lost:
+            st.faults.append(f"{st.lost} SIPs lost in {st.gaps} gaps")
+        if stop_error is not None:
+            st.faults.append(f"stop failed: {stop_error}")
+        reason = kind.value
+        if kind is ExitReason.ERROR and exc_seen is not None:
+            reason = f"error: {type(exc_seen).__name__}: {exc_seen}"
+        lat = np.asarray(st.latencies, dtype=np.float64)
+        result = RunResult(
+            exit=kind,
+            reason=reason,
+            detail=detail,
+            cycles=st.cycles,
+            t_end_s=st.t_end,
+            overruns=st.overruns,
+            saturations=st.saturations,
+            lost_sips=st.lost,
+            sip_gaps=st.gaps,
+            latency_p50_s=float(np.percentile(lat, 50)) if lat.size else None,
+            latency_p99_s=float(np.percentile(lat, 99)) if lat.size else None,
+            latency_max_s=float(lat.max()) if lat.size else None,
+            faults_seen=tuple(st.faults),
+            stop_error=stop_error,
+            exception=exc_seen,
+        )
+        if kind is ExitReason.ERROR:
+            log.error("control run ended: %s", reason, exc_info=exc_seen)
+        elif kind is ExitReason.COMPLETED:
+            log.info("control run completed: %d cycles, %.2f s", st.cycles, st.t_end)
+        else:
+            log.warning("control run ended: %s", detail)
+        return result
+
+    def _stop(self) -> str | None:
+        """``robot.stop()``, retried once if a second Ctrl-C/SIGTERM interrupts it."""
+        for attempt in (1, 2):
+            try:
+                self.robot.stop()
+                return None
+            except (KeyboardInterrupt, Terminated):
+                if attempt == 2:
+                    return "interrupted twice while stopping"
+            except Exception as exc:  # the link may be gone; report, do not mask the reason
+                return f"{type(exc).__name__}: {exc}"
+        return None  # pragma: no cover
+
+    def _classify(self, exc: BaseException, st: _Stats) -> tuple[ExitReason | None, str]:
+        phase = st.phase
+        if isinstance(exc, KeyboardInterrupt):
+            return ExitReason.INTERRUPTED, "interrupted (Ctrl-C)"
+        if isinstance(exc, Terminated):
+            return ExitReason.TERMINATED, f"terminated ({exc})"
+        if not isinstance(exc, Exception):
+            return None, f"{type(exc).__name__}"
+        if _named_like(exc, "EStopError"):
+            return ExitReason.ESTOP, f"e-stop pressed: {exc}"
+        if _named_like(exc, "MotorsDisabledError"):
+            return ExitReason.MOTORS_DISABLED, f"motors disabled: {exc}"
+        if phase in ("first SIP", "waiting for SIP", "commanding") and isinstance(
+            exc, (TimeoutError, OSError)
+        ):
+            return ExitReason.LINK_LOST, f"link lost while {phase}: {exc}"
+        return ExitReason.ERROR, f"error while {phase}: {type(exc).__name__}: {exc}"
+
+    def _cycles(self, st: _Stats) -> tuple[ExitReason, str]:
+        robot = self.robot
+        tracker = self.tracker
+        ref_at = self.trajectory.at
+        wall = self.wall_clock
+        on_cycle = self.on_cycle
+        period = self.period_s
+        stale = self.stale_s
+        tol_v, tol_w = self.saturation_tol
+        a = tracker.a
+        gap_limit = 1.5 * period
+        end = self.duration_s - 1e-9
+
+        st.phase = "first SIP"
+        state = robot.wait_sip(stale)
+        t0 = state.t_s
+        prev_t = t0
+        while True:
+            woke = wall()
+            st.phase = "reading the state"
+            gap = state.t_s - prev_t
+            if gap > gap_limit:
+                st.lost += max(1, round(gap / period) - 1)
+                st.gaps += 1
+            prev_t = state.t_s
+            t = state.t_s - t0
+            st.t_end = t
+            if state.estop:
+                return ExitReason.ESTOP, "e-stop pressed: release it and re-enable the motors"
+            if not state.motors_enabled:
+                return ExitReason.MOTORS_DISABLED, (
+                    "motors disabled: enable them (MOTORS button or ENABLE) and check "
+                    "the e-stop, stalls and battery"
+                )
+            if t >= end:
+                return ExitReason.COMPLETED, f"completed {self.duration_s:g} s"
+            st.phase = "computing the law"
+            pose = (state.x_m, state.y_m, state.theta_rad)
+            ref = ref_at(t)
+            out = tracker.evaluate(pose, ref)
+            u_ref, w_ref = out[0], out[1]
+            if not (math.isfinite(u_ref) and math.isfinite(w_ref)):
+                raise ValueError(f"the law gave a non-finite command ({u_ref!r}, {w_ref!r})")
+            st.phase = "commanding"
+            u_cmd, w_cmd = robot.set_velocity(u_ref, w_ref)
+            latency = wall() - woke
+            st.phase = "logging"
+            st.cycles += 1
+            st.latencies.append(latency)
+            if abs(u_cmd - u_ref) > tol_v or abs(w_cmd - w_ref) > tol_w:
+                st.saturations += 1
+            if on_cycle is not None:
+                u_m, w_m = state.v_m_s, state.omega_rad_s
+                vpx, vpy = poi_velocity(state.theta_rad, a, u_m, w_m)
+                on_cycle(CycleRow(
+                    t, state.x_m, state.y_m, state.theta_rad, out.x_poi, out.y_poi,
+                    ref[0], ref[1], ref[2], ref[3], out.ex, out.ey, math.hypot(out.ex, out.ey),
+                    out.kx, out.ky, out.nu_x, out.nu_y, u_ref, w_ref, u_cmd, w_cmd,
+                    u_m, w_m, vpx, vpy, state.battery_v, latency * 1e3,
+                ))  # fmt: skip
+            if wall() - woke > period:
+                st.overruns += 1
+            st.phase = "waiting for SIP"
+            state = robot.wait_sip(stale)
+
+
+__all__ = [
+    "DEFAULT_PERIOD_S",
+    "DEFAULT_SATURATION_TOL",
+    "DEFAULT_STALE_S",
+    "ControlLoop",
+    "CycleRow",
+    "ExitReason",
+    "RefSource",
+    "RobotPort",
+    "RunResult",
+    "StateLike",
+    "Terminated",
+    "sigterm_raises",
+]
