@@ -169,11 +169,35 @@ def test_header_split_across_feeds_and_trailing_fa_kept() -> None:
 def test_flush_gives_up_on_a_partial_packet_and_rescans() -> None:
     good = encode_command(Command.STOP)
     d = Deframer()
-    # a header with a large count swallows the good packet until flush
-    assert d.feed(b"\xfa\xfb\xf0\x00" + good) == []
-    assert d.flush() == [good]
-    assert d.truncated == 1 and d.pending == 0
-    assert d.bytes_skipped == 4
+    # a header with a large count and only part of a good packet behind it
+    assert d.feed(b"\xfa\xfb\xf0\x00" + good[:4]) == []
+    assert d.flush() == []
+    assert d.truncated == 2 and d.pending == 0  # both partial headers given up
+    assert d.feed(good[4:] + good) == [good]
+
+
+def test_a_count_corrupted_upwards_does_not_hold_back_the_packets_behind_it() -> None:
+    good = encode_command(Command.STOP)
+    d = Deframer()
+    # the large count would swallow the next ~240 bytes; the verified packet inside its
+    # span shows the count is corrupt, so the good packet comes out at once
+    assert d.feed(b"\xfa\xfb\xf0\x00" + good) == [good]
+    assert d.bad_lengths == 1 and d.bytes_skipped == 4 and d.pending == 0
+
+
+def test_sip_stream_with_corrupted_count_bytes_loses_only_those_sips() -> None:
+    sips = [encode_command(Command.VEL, i) for i in range(20)]
+    wire = bytearray()
+    for i, pkt in enumerate(sips):
+        raw = bytearray(pkt)
+        if i % 5 == 2:
+            raw[2] = 0xF9  # count corrupted upwards
+        wire += raw
+    d = Deframer()
+    got: list[bytes] = []
+    for i in range(0, len(wire), len(sips[0])):  # one packet's worth at a time, as a SIP cycle
+        got += d.feed(wire[i : i + len(sips[0])])
+    assert got == [p for i, p in enumerate(sips) if i % 5 != 2]
 
 
 def test_reset_drops_pending_bytes() -> None:

@@ -236,6 +236,29 @@ def vel2_split(value: int) -> tuple[int, int]:
     return (hi - 256 if hi >= 128 else hi), (lo - 256 if lo >= 128 else lo)
 
 
+def _checksum_ok(buf: bytearray, start: int, end: int) -> bool:
+    """True if the framed packet ``buf[start:end]`` carries the right checksum."""
+    body = buf[start + 3 : end - 2]
+    blen = len(body)
+    even = blen & ~1
+    cs = ((sum(body[0:even:2]) << 8) + sum(body[1:even:2])) & 0xFFFF
+    if blen & 1:
+        cs ^= body[blen - 1]
+    return cs == (buf[end - 2] << 8) | buf[end - 1]
+
+
+def _verified_packet_within(buf: bytearray, start: int, n: int) -> bool:
+    """True if a complete, checksum-valid packet starts at or after ``start`` in ``buf[:n]``."""
+    j = buf.find(HEADER, start)
+    while 0 <= j <= n - 6:
+        count = buf[j + 2]
+        end = j + count + 3
+        if MIN_COUNT <= count <= MAX_COUNT and end <= n and _checksum_ok(buf, j, end):
+            return True
+        j = buf.find(HEADER, j + 1)
+    return False
+
+
 class Deframer:
     """Incremental ARCOS deframer: bytes in, whole verified packets out (pymodbus style).
 
@@ -294,14 +317,16 @@ class Deframer:
                 continue
             end = pos + count + 3
             if end > n:
+                if _verified_packet_within(buf, pos + 1, n):
+                    # A whole verified packet starts inside the span this count claims, so
+                    # the count byte is corrupt: drop it now rather than stall the stream
+                    # until ~250 more bytes arrive (a 0.6 s hole in a 10 Hz SIP stream).
+                    self.bad_lengths += 1
+                    skipped += 1
+                    pos += 1
+                    continue
                 break
-            body = buf[pos + 3 : end - 2]
-            blen = len(body)
-            even = blen & ~1
-            cs = ((sum(body[0:even:2]) << 8) + sum(body[1:even:2])) & 0xFFFF
-            if blen & 1:
-                cs ^= body[blen - 1]
-            if cs != (buf[end - 2] << 8) | buf[end - 1]:
+            if not _checksum_ok(buf, pos, end):
                 self.bad_checksums += 1
                 skipped += 1
                 pos += 1
