@@ -287,9 +287,10 @@ def test_config_rules() -> None:
         ConfigPacket(robot_class="a\x00b")
     with pytest.raises(ProtocolError, match="Latin-1"):
         ConfigPacket(robot_class="\u20ac")
-    # a payload ending inside a numeric field
-    with pytest.raises(FrameError, match="rot_vel_top_deg_s"):
-        decode_config(encode_packet(b"\x20a\x00b\x00c\x00\x01\x05"))
+    # a payload ending inside a numeric field: that field and the rest are absent (ARIA
+    # reads them as 0 and carries on), the fields before it survive
+    cut = decode_config(encode_packet(b"\x20a\x00b\x00c\x00\x01\x05"))
+    assert cut.four_mots == 1 and cut.rot_vel_top_deg_s is None
     # strings run to the end of the payload when the NUL is missing (ARIA's bufToStr)
     assert decode_config(encode_packet(b"\x20Pioneer")) == ConfigPacket(robot_class="Pioneer")
     assert decode_config(encode_packet(b"\x20")) == ConfigPacket()

@@ -616,7 +616,7 @@ def _decode_config(ptype: int, payload: bytes) -> ConfigPacket:
         else:
             st = _CONFIG_STRUCTS[kind]
             if off + st.size > n:
-                raise FrameError(f"CONFIG ends inside field {name}")
+                break  # ARIA reads a cut-off field as 0 and carries on; we leave it None
             (values[name],) = st.unpack_from(payload, off)
             off += st.size
     return ConfigPacket(**values)
@@ -629,8 +629,9 @@ def decode_config(packet: Buffer) -> ConfigPacket:
     last known field are ignored.
 
     Raises:
-        FrameError: not type 0x20, bad framing, or a payload that ends part-way through a
-            numeric field. ChecksumError: bad checksum.
+        FrameError: not type 0x20 or bad framing (a payload that ends part-way through a
+            numeric field is not an error: that field and the rest are ``None``).
+        ChecksumError: bad checksum.
     """
     ptype, payload = unframe(packet)
     return _decode_config(ptype, payload)
