@@ -1,0 +1,1027 @@
+"""ARCOS session: handshake, one reader thread, write lock, keep-alive, taps (client layer).
+
+:class:`ArcosClient` speaks wire units (it hands :class:`~p3dx.protocol.MotorSIP` objects
+up); :mod:`p3dx.robot` turns them into SI. The client takes an already-open
+:class:`~p3dx.transport.Transport` (it never opens ports itself) and:
+
+* connects as docs/arcos-protocol.md §2 describes: flush, SYNC0/1/2 with per-step timeouts
+  and bounded retries; a SIP where an echo was expected means a session left open by an
+  earlier client, which is CLOSEd before starting over; on a serial line, a fallback over
+  baud rates (CLOSE at each, for a robot left at another rate); SYNC2 identity; OPEN;
+  CONFIG with retries inside a 1 s budget (absent CONFIG is not fatal); optionally a
+  HOSTBAUD switch (§2.3 step 5) with revert if the robot does not answer;
+* runs ONE reader thread ("p3dx-reader") that deframes, decodes, calls taps and listeners
+  (their exceptions are logged and counted apart from I/O errors), publishes the latest SIP
+  behind a condition, sends a PULSE when nothing was sent for ``keepalive_s``, and declares
+  the link lost when no SIP arrived for ``link_timeout_s`` (or on an I/O error): it then
+  commands VEL 0 / RVEL 0 / CLOSE, closes the port and wakes waiters with LinkLostError;
+* keeps a per-instance ring buffer of the last frames, attached as a note to errors;
+* ``close()``: VEL 0, RVEL 0, SONAR 0 (if sonar was on), CLOSE, join the thread, close
+  the port. Idempotent; used by ``__exit__`` and on every failure path of ``connect``.
+
+Time: the injected ``clock`` stamps taps and SIP receive times (inject the lockstep
+emulator's sim time to get emulated time); every timeout uses real ``time.monotonic``.
+
+Lockstep emulator (DESIGN §5): it advances one cycle per "cycle end" (RVEL, VEL2, PULSE,
+STOP, CLOSE). The client's own waits (CONFIG, enable, baud switch) send exactly one cycle
+end per SIP they consume, a frame lost to a bad checksum is answered with PULSE (ARIA runs
+its cycle anyway when the SIP does not come), and ``close()`` lets the SIP of a preceding
+``stop()`` arrive first. Callers keep to the same rule (one RVEL per SIP), and a lockstep
+session gives the same capture, byte for byte and time stamp for time stamp, every run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field, replace
+
+from p3dx.errors import (
+    ConnectError,
+    ConnectionTimeout,
+    HandshakeError,
+    LinkLostError,
+    NotConnectedError,
+    P3dxError,
+    ProtocolError,
+    TransportError,
+)
+from p3dx.protocol import (
+    BAUD_CODES,
+    BAUD_TO_CODE,
+    Command,
+    ConfigPacket,
+    Deframer,
+    Flags,
+    Identity,
+    MotorSIP,
+    PacketType,
+    decode_command,
+    decode_config,
+    decode_identity,
+    decode_sip,
+    encode_command,
+)
+from p3dx.transport import Transport
+
+log = logging.getLogger(__name__)
+
+Clock = Callable[[], float]
+"""Returns seconds; only differences matter (``time.monotonic`` or an emulator's sim time)."""
+Tap = Callable[[str, float, bytes, object | None], None]
+"""``tap(direction, t_s, raw, packet)``: every packet in ("rx") and out ("tx")."""
+Listener = Callable[[float, bytes, object | None], None]
+"""``listener(t_s, raw, decoded)`` for packets of the types it was registered for."""
+
+#: ARIA's order for a robot left at another rate (docs §2.3 step 2).
+FALLBACK_BAUDS: tuple[int, ...] = (9600, 38400, 115200, 19200, 57600)
+_SIP_CYCLE_S = 0.1
+_PULSE = encode_command(Command.PULSE)
+_CLOSE = encode_command(Command.CLOSE, 1)
+_STOP_PACKETS = encode_command(Command.VEL, 0) + encode_command(Command.RVEL, 0)
+_SONAR_OFF = encode_command(Command.SONAR, 0)
+_SYNC = tuple(encode_command(c) for c in (Command.SYNC0, Command.SYNC1, Command.SYNC2))
+
+
+def _is_sip_type(ptype: int) -> bool:
+    """ARIA counts any (type & 0xF0) == 0x30 as a SIP; only 0x32/0x33 decode as one."""
+    return (ptype & 0xF0) == 0x30
+
+
+@dataclass(frozen=True, slots=True)
+class ConnectSettings:
+    """How hard :meth:`ArcosClient.connect` tries (all times in real seconds).
+
+    Attributes:
+        baud: the first rate to try (bit/s).
+        fallback_bauds: further rates on a serial line (``()`` = none); ignored on TCP.
+        step_timeout_s: wait for each SYNC echo / reply.
+        tries_first: SYNC attempts without a reply at the first rate before moving on.
+        tries_fallback: the same at each fallback rate.
+        total_timeout_s: hard cap on the whole handshake (ConnectionTimeout after it).
+        config_budget_s: how long after OPEN to wait for the CONFIG reply (resent every
+            200 ms); without it the client goes on with the parameter table.
+        open_pause_s: pause between the SYNC2 reply and OPEN (ARIA waits one cycle).
+        max_stale_closes: stale sessions closed before giving up (robot keeps streaming).
+        switch_baud: after CONFIG with AutoBaud 2 on a serial line, switch to this rate with
+            HOSTBAUD (docs §2.3 step 5); ``None`` = stay at the connect rate.
+        switch_timeout_s: revert to the old rate when no packet arrives this soon.
+    """
+
+    baud: int = 9600
+    fallback_bauds: tuple[int, ...] = FALLBACK_BAUDS
+    step_timeout_s: float = 0.3
+    tries_first: int = 3
+    tries_fallback: int = 2
+    total_timeout_s: float = 10.0
+    config_budget_s: float = 1.0
+    open_pause_s: float = 0.1
+    max_stale_closes: int = 3
+    switch_baud: int | None = None
+    switch_timeout_s: float = 0.9
+
+    def __post_init__(self) -> None:
+        for name in ("step_timeout_s", "total_timeout_s", "config_budget_s", "switch_timeout_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number of seconds, got {v!r}")
+        if self.tries_first < 1 or self.tries_fallback < 1:
+            raise ValueError("tries_first and tries_fallback must be >= 1")
+        for b in (self.baud, *self.fallback_bauds):
+            if b not in BAUD_TO_CODE:
+                raise ValueError(f"baud {b} is not a Pioneer rate {tuple(BAUD_CODES.values())}")
+        if self.switch_baud is not None and self.switch_baud not in BAUD_TO_CODE:
+            raise ValueError(
+                f"switch_baud {self.switch_baud} is not a Pioneer rate "
+                f"{tuple(BAUD_CODES.values())}"
+            )
+
+    def plan(self, serial_line: bool) -> tuple[int, ...]:
+        """The rates to try in order: the first, then the fallbacks not yet listed."""
+        if not serial_line:
+            return (self.baud,)
+        out = [self.baud]
+        out.extend(b for b in self.fallback_bauds if b not in out)
+        return tuple(out)
+
+
+@dataclass(frozen=True, slots=True)
+class SipEvent:
+    """One SIP as received: session sequence number, times and the decoded packet.
+
+    ``t_s`` is by the injected clock, ``rx_mono`` by ``time.monotonic`` (for latency);
+    ``extra`` is what the SIP hook (the Robot's SI conversion) returned, if any.
+    """
+
+    seq: int
+    t_s: float
+    rx_mono: float
+    raw: bytes
+    sip: MotorSIP
+    extra: object | None = None
+
+
+@dataclass(slots=True)
+class ClientStats:
+    """Counters of one session (a snapshot copy is returned by :attr:`ArcosClient.stats`)."""
+
+    sips: int = 0
+    sips_lost: int = 0
+    rx_packets: int = 0
+    tx_packets: int = 0
+    bad_checksums: int = 0
+    bad_lengths: int = 0
+    bytes_skipped: int = 0
+    decode_errors: int = 0
+    callback_errors: int = 0
+    keepalives: int = 0
+    stale_closes: int = 0
+    config_requests: int = 0
+    baud_switches: int = 0
+    baud_reverts: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """A ring-buffer entry: direction, clock time (s), raw bytes."""
+
+    direction: str
+    t_s: float
+    raw: bytes
+
+    def __str__(self) -> str:
+        return f"{self.t_s:.3f} {self.direction} {self.raw.hex(' ')}"
+
+
+@dataclass(slots=True)
+class _Handshake:
+    """Mutable handshake bookkeeping for the error message."""
+
+    bauds_tried: list[int] = field(default_factory=list)
+    step: str = "SYNC0"
+    detail: str = "no reply"
+
+
+class ArcosClient:
+    """One ARCOS session over a transport (wire units; see the module docstring).
+
+    Args:
+        transport: an open transport (the client closes it on :meth:`close`).
+        clock: stamps taps and SIP receive times (default ``time.monotonic``).
+        link_timeout_s: no SIP for this long (real s) after OPEN = link lost.
+        keepalive_s: send PULSE when nothing was sent for this long (real s; ARIA: 0.5).
+        ring_size: frames kept for error reports.
+        read_timeout_s: reader wake-up period (bounds keep-alive jitter and close latency).
+    """
+
+    def __init__(
+        self,
+        transport: Transport,
+        *,
+        clock: Clock = time.monotonic,
+        link_timeout_s: float = 2.0,
+        keepalive_s: float = 0.5,
+        ring_size: int = 32,
+        read_timeout_s: float = 0.05,
+    ) -> None:
+        if not link_timeout_s > 0 or not keepalive_s > 0 or not read_timeout_s > 0:
+            raise ValueError("link_timeout_s, keepalive_s and read_timeout_s must be > 0")
+        self._t = transport
+        self._clock = clock
+        self.link_timeout_s = float(link_timeout_s)
+        self.keepalive_s = float(keepalive_s)
+        self._read_timeout_s = float(read_timeout_s)
+        self._deframer = Deframer()
+        self._rx_pending = bytearray()  # bytes fed but not yet reported to taps
+        self._ring: deque[Frame] = deque(maxlen=max(1, ring_size))
+        self._taps: list[Tap] = []
+        self._listeners: dict[int, list[Listener]] = {}
+        self._sip_hook: Callable[[SipEvent], object] | None = None
+        self._write_lock = threading.Lock()
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._close_lock = threading.Lock()
+        self._reader: threading.Thread | None = None
+        self._hs_queue: queue.Queue[bytes] | None = None
+        self._config_event = threading.Event()
+        self._latest: SipEvent | None = None
+        self._seq = 0
+        self._last_sip_t: float | None = None
+        self._last_sip_mono = 0.0
+        self._last_tx_mono = time.monotonic()
+        self._last_rx_mono = time.monotonic()
+        self._opened = False
+        self._closed = False
+        self._close_sent = False
+        self._close_done = False
+        self._stop_seq: int | None = None  # SIP count when the last write was VEL 0 + RVEL 0
+        self._link_lost: str | None = None
+        self._sonar_on = False
+        self._stats = ClientStats()
+        self.identity: Identity | None = None
+        self.config: ConfigPacket | None = None
+        self.bauds_tried: tuple[int, ...] = ()
+
+    # --- properties -------------------------------------------------------------------
+    @property
+    def url(self) -> str:
+        """The transport's URL."""
+        return self._t.url
+
+    @property
+    def baud(self) -> int:
+        """Current local line rate in bit/s."""
+        return self._t.baud
+
+    @property
+    def transport(self) -> Transport:
+        """The underlying transport (for diagnostics; do not read from it)."""
+        return self._t
+
+    @property
+    def is_open(self) -> bool:
+        """True between a successful OPEN and close / link loss."""
+        return self._opened and not self._closed and self._link_lost is None
+
+    @property
+    def link_lost(self) -> str | None:
+        """Why the link was declared lost, or None while it is fine."""
+        return self._link_lost
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` ran."""
+        return self._closed
+
+    @property
+    def stats(self) -> ClientStats:
+        """A snapshot of the session counters (deframer counters merged in)."""
+        d = self._deframer
+        return replace(
+            self._stats,
+            bad_checksums=d.bad_checksums,
+            bad_lengths=d.bad_lengths,
+            bytes_skipped=d.bytes_skipped,
+        )
+
+    @property
+    def latest_sip(self) -> SipEvent | None:
+        """The most recent SIP of this session, or None before the first."""
+        return self._latest
+
+    def last_frames(self) -> tuple[Frame, ...]:
+        """The last frames in and out (oldest first), for bug reports."""
+        return tuple(self._ring)
+
+    # --- taps, listeners, hook ------------------------------------------------------------
+    def add_tap(self, tap: Tap) -> Callable[[], None]:
+        """Call ``tap`` for every packet in and out; returns a function that removes it.
+
+        TX taps run just before the bytes are written, on the writer's thread; RX taps on
+        the reader thread. Unframed RX bytes (garbage, corrupted packets) are tapped with
+        ``packet=None``, so RX taps see every byte that arrived, in order.
+        """
+        self._taps = [*self._taps, tap]
+
+        def remove() -> None:
+            self._taps = [t for t in self._taps if t is not tap]
+
+        return remove
+
+    def add_listener(self, types: int | Iterable[int], fn: Listener) -> Callable[[], None]:
+        """Call ``fn(t_s, raw, decoded)`` on the reader thread for packets of ``types``."""
+        wanted = (types,) if isinstance(types, int) else tuple(types)
+        for ptype in wanted:
+            self._listeners = {**self._listeners, ptype: [*self._listeners.get(ptype, []), fn]}
+
+        def remove() -> None:
+            self._listeners = {
+                k: [f for f in v if f is not fn] for k, v in self._listeners.items()
+            }
+
+        return remove
+
+    def set_sip_hook(self, hook: Callable[[SipEvent], object] | None) -> None:
+        """Run ``hook(event)`` on the reader thread for every SIP, in order, before it is
+        published; its result is :attr:`SipEvent.extra` (the Robot's SI state)."""
+        self._sip_hook = hook
+
+    # --- sending ----------------------------------------------------------------------
+    def send(self, command: int, arg: int | bytes | None = None) -> None:
+        """Encode and send one command. Raises LinkLostError, NotConnectedError,
+        ProtocolError (argument out of range)."""
+        self.send_raw(encode_command(command, arg))
+
+    def send_raw(self, *packets: bytes) -> None:
+        """Write already-encoded packets back to back in one write (e.g. VEL then RVEL).
+
+        Raises:
+            LinkLostError: the link was declared lost (the robot was already told to stop).
+            NotConnectedError: the client was closed.
+            TransportError: the write failed (the link is then declared lost too).
+        """
+        if self._closed:
+            raise NotConnectedError(f"{self.url}: client is closed")
+        if self._link_lost is not None:
+            raise LinkLostError(f"{self.url}: link lost ({self._link_lost})")
+        self._write(packets)
+
+    def _write(self, packets: Sequence[bytes]) -> None:
+        with self._write_lock:
+            if self._t.closed:
+                raise LinkLostError(f"{self.url}: port is closed ({self._link_lost or 'closed'})")
+            t = self._clock()
+            for p in packets:
+                self._ring.append(Frame("tx", t, p))
+                if p[3] == Command.SONAR and len(p) >= 9:
+                    self._sonar_on = p[5] != 0 or p[6] != 0
+                taps = self._taps
+                if taps:
+                    try:
+                        decoded: object | None = decode_command(p)
+                    except ProtocolError:
+                        decoded = None
+                    self._call_taps(taps, "tx", t, p, decoded)
+            try:
+                self._t.write(b"".join(packets))
+            except TransportError as exc:
+                self._declare_lost(f"write failed: {exc}", locked=True)
+                raise
+            self._stats.tx_packets += len(packets)
+            self._last_tx_mono = time.monotonic()
+            self._stop_seq = self._seq if len(packets) == 2 and (
+                packets[0] + packets[1] == _STOP_PACKETS) else None
+            if log.isEnabledFor(logging.DEBUG):
+                log.debug("tx %s", " | ".join(p.hex(" ") for p in packets))
+
+    def _call_taps(
+        self, taps: Sequence[Tap], direction: str, t: float, raw: bytes, decoded: object | None
+    ) -> None:
+        for tap in taps:
+            try:
+                tap(direction, t, raw, decoded)
+            except Exception:
+                self._stats.callback_errors += 1
+                if self._stats.callback_errors <= 3:
+                    log.exception("tap %r raised (I/O continues)", tap)
+
+    # --- connecting -----------------------------------------------------------------------
+    def connect(self, settings: ConnectSettings | None = None) -> None:
+        """Handshake, OPEN, CONFIG (and an optional baud switch); start the session.
+
+        On any failure the client is closed (VEL 0, RVEL 0, CLOSE, port closed) before the
+        error propagates.
+
+        Raises:
+            ConnectionTimeout: no robot answered (names port, rates tried, failing step).
+            HandshakeError: something answered, but not as ARCOS does.
+            ConnectError: OPEN produced no SIPs, or the link went down before OPEN.
+            TransportError: the port failed.
+            NotConnectedError: the client was already used or closed.
+        """
+        s = settings or ConnectSettings()
+        if self._closed or self._reader is not None:
+            raise NotConnectedError(f"{self.url}: connect() may be called once per client")
+        try:
+            try:
+                self._connect(s)
+            except LinkLostError as exc:
+                if self._opened:
+                    raise
+                raise ConnectError(
+                    f"{self.url}: the link went down during the handshake ({self._link_lost})"
+                ) from exc
+        except BaseException as exc:
+            if isinstance(exc, P3dxError):
+                self._note_frames(exc)
+            self.close()
+            raise
+
+    def _connect(self, s: ConnectSettings) -> None:
+        deadline = time.monotonic() + s.total_timeout_s
+        plan = s.plan(self._t.is_serial)
+        hs = _Handshake()
+        self._hs_queue = queue.Queue()
+        self._t.reset_input()
+        self._reader = threading.Thread(target=self._run_reader, name="p3dx-reader", daemon=True)
+        self._reader.start()
+        identity: Identity | None = None
+        for i, baud in enumerate(plan):
+            if self._t.is_serial and self._t.baud != baud:
+                self._t.set_baud(baud)
+            hs.bauds_tried.append(baud)
+            self.bauds_tried = tuple(hs.bauds_tried)
+            if i > 0:
+                # a robot left open (or mid-handshake) at this rate: close it first
+                self._write([_CLOSE])
+                self._drain(0.05)
+            tries = s.tries_first if i == 0 else s.tries_fallback
+            identity = self._sync_at(baud, tries, s, deadline, hs)
+            if identity is not None:
+                break
+        if identity is None:
+            rates = ", ".join(str(b) for b in hs.bauds_tried)
+            junk = self._deframer.bytes_skipped
+            seen = (
+                f"; {junk} bytes arrived that were not ARCOS packets (another device, or a "
+                "rate not tried?)" if junk else ""
+            )
+            raise ConnectionTimeout(
+                f"no ARCOS robot answered on {self.url} (tried {rates} baud): {hs.step} "
+                f"failed: {hs.detail}{seen}; check the port name, the cable and that the "
+                "robot is on"
+            )
+        self.identity = identity
+        log.info(
+            "%s: synced at %d baud: %s / %s / %s",
+            self.url, self._t.baud, identity.name, identity.robot_class, identity.subclass,
+        )
+        time.sleep(s.open_pause_s)
+        self._drain(0.0)
+        self._hs_queue = None
+        self._open_session(s, deadline)
+        if s.switch_baud is not None:
+            self.switch_baud(s.switch_baud, timeout_s=s.switch_timeout_s)
+
+    def _sync_at(
+        self, baud: int, tries: int, s: ConnectSettings, deadline: float, hs: _Handshake
+    ) -> Identity | None:
+        """Run SYNC0/1/2 at the current rate; the identity, or None after ``tries`` misses."""
+        step = 0
+        misses = 0
+        replies = 0
+        while misses < tries and replies < 30:
+            if time.monotonic() >= deadline:
+                raise ConnectionTimeout(
+                    f"connect to {self.url} gave up after {s.total_timeout_s} s "
+                    f"(tried {', '.join(map(str, hs.bauds_tried))} baud; at SYNC{step})"
+                )
+            hs.step = f"SYNC{step} at {baud} baud"
+            self._write([_SYNC[step]])
+            pkt = self._next_hs_packet(min(s.step_timeout_s, max(0.0, deadline - time.monotonic())))
+            if pkt is None:
+                misses += 1
+                hs.detail = f"no reply within {s.step_timeout_s} s ({misses} tries)"
+                step = 0
+                continue
+            replies += 1
+            ptype = pkt[3]
+            if _is_sip_type(ptype):
+                self._stats.stale_closes += 1
+                if self._stats.stale_closes > s.max_stale_closes:
+                    raise HandshakeError(
+                        f"{self.url}: the robot keeps streaming SIPs after "
+                        f"{s.max_stale_closes} CLOSE commands"
+                    )
+                log.warning("%s: robot still open from an earlier session: closing it", self.url)
+                self._close_stale()
+                step = 0
+                continue
+            if step < 2 and ptype == step and len(pkt) == 6:
+                step += 1
+                continue
+            if step == 2 and ptype == PacketType.IDENTITY and len(pkt) > 6:
+                try:
+                    return decode_identity(pkt)
+                except ProtocolError as exc:
+                    hs.detail = f"bad SYNC2 identity packet: {exc}"
+                    step = 0
+                    continue
+            if step > 0 and ptype == step - 1 and len(pkt) == 6:
+                continue  # a late duplicate echo of the previous step: ignore it
+            hs.detail = f"unexpected reply type 0x{ptype:02X} to SYNC{step}"
+            step = 0
+            self._drain(0.05)
+        return None
+
+    def _next_hs_packet(self, timeout_s: float) -> bytes | None:
+        q = self._hs_queue
+        assert q is not None
+        try:
+            return q.get(timeout=max(0.0, timeout_s))
+        except queue.Empty:
+            self._raise_if_lost()
+            return None
+
+    def _drain(self, window_s: float) -> None:
+        """Discard handshake packets for ``window_s`` s (and whatever is queued)."""
+        q = self._hs_queue
+        if q is None:
+            return
+        end = time.monotonic() + window_s
+        while True:
+            try:
+                q.get(timeout=max(0.0, end - time.monotonic()))
+            except queue.Empty:
+                if time.monotonic() >= end:
+                    return
+
+    def _close_stale(self) -> None:
+        """CLOSE a session left open; for 200 ms answer every further SIP with CLOSE."""
+        self._write([_CLOSE])
+        end = time.monotonic() + 0.2
+        while (left := end - time.monotonic()) > 0:
+            pkt = self._next_hs_packet(left)
+            if pkt is not None and _is_sip_type(pkt[3]):
+                self._write([_CLOSE])
+        self._drain(0.0)
+
+    def _open_session(self, s: ConnectSettings, deadline: float) -> None:
+        """OPEN, then wait for SIPs and the CONFIG reply.
+
+        Each SIP is answered from this thread (CONFIG request and/or PULSE): harmless on a
+        robot, and it ends each cycle of a lockstep emulator at once, in a fixed order, so
+        connecting is fast and deterministic there.
+        """
+        self._opened = True
+        self._last_sip_mono = time.monotonic()
+        self._write([encode_command(Command.OPEN, 1)])
+        t_open = time.monotonic()
+        try:
+            ev = self.wait_sip(0.5)
+        except LinkLostError:
+            self._raise_if_lost()
+            log.info("%s: no SIP 0.5 s after OPEN: sending OPEN again", self.url)
+            self._write([encode_command(Command.OPEN, 1)])
+            try:
+                ev = self.wait_sip(1.0)
+            except LinkLostError:
+                self._raise_if_lost()
+                raise ConnectError(
+                    f"{self.url}: the robot answered the handshake at {self._t.baud} baud "
+                    "but sent no SIP after OPEN (1.5 s, OPEN sent twice)"
+                ) from None
+        # Per SIP: CONFIG alone, a short wait for the reply, then PULSE to end the cycle.
+        # The reply thus arrives while a lockstep emulator still waits for us, so its
+        # time stamp (and the whole capture) is the same on every run.
+        for _ in range(10):
+            if self.config is not None:
+                break
+            now = time.monotonic()
+            left = s.config_budget_s - (now - t_open)
+            if left <= 0 or now >= deadline:
+                break
+            self._write([encode_command(Command.CONFIG, 1)])
+            self._stats.config_requests += 1
+            if self._config_event.wait(min(0.2, left)) and self.config is not None:
+                break
+            self._raise_if_lost()
+            self._write([_PULSE])
+            try:
+                ev = self.wait_sip(max(0.05, left), after=ev.seq)
+            except LinkLostError:
+                self._raise_if_lost()
+                break
+        if self.config is None:
+            log.warning(
+                "%s: no CONFIG reply within %.1f s: using the parameter table's limits",
+                self.url, s.config_budget_s,
+            )
+
+    # --- HOSTBAUD switch (issue 8) ----------------------------------------------------------
+    def switch_baud(self, target: int, *, timeout_s: float = 0.9) -> bool:
+        """Switch the line to ``target`` bit/s with HOSTBAUD (docs §2.3 step 5).
+
+        Only on a serial line and when CONFIG reported AutoBaud 2; otherwise nothing is done.
+        Procedure: right after a SIP, HOSTBAUD code, 10 ms, change the local rate, 10 ms,
+        PULSE, then PULSE every 100 ms (or per SIP) until two SIPs arrived at the new rate
+        (one sent just before the switch may still come in at the old one); none within
+        ``timeout_s`` = revert to the old rate (the session carries on there). Returns True
+        when the line is at ``target`` afterwards.
+
+        Raises:
+            ValueError: ``target`` is not a Pioneer rate.
+            LinkLostError: the link was lost meanwhile.
+        """
+        if target not in BAUD_TO_CODE:
+            raise ValueError(f"baud {target} is not a Pioneer rate {tuple(BAUD_CODES.values())}")
+        old = self._t.baud
+        if target == old:
+            return True
+        if not self._t.is_serial:
+            log.info("%s: not a serial line, no baud switch", self.url)
+            return False
+        cfg = self.config
+        auto = getattr(cfg, "auto_baud", None) if cfg is not None else None
+        if auto != 2:
+            log.info("%s: CONFIG AutoBaud is %r (not 2): staying at %d baud", self.url, auto, old)
+            return False
+        # Go right after a SIP, so no packet is in flight at the old rate (drain, as ARIA).
+        latest = self._latest
+        if latest is None or time.monotonic() - latest.rx_mono > 0.02:
+            with contextlib.suppress(LinkLostError):
+                self.wait_sip(0.3, after=self._seq)
+        self._write([encode_command(Command.HOSTBAUD, BAUD_TO_CODE[target])])
+        time.sleep(0.01)
+        with self._write_lock:
+            self._t.set_baud(target)
+        time.sleep(0.01)
+        seq = self._seq
+        start = time.monotonic()
+        self._write([_PULSE])
+        # Two SIPs: one sent at the old rate just before the switch may still arrive.
+        got = 0
+        while (left := timeout_s - (time.monotonic() - start)) > 0:
+            try:
+                seq = self.wait_sip(min(0.1, left), after=seq).seq
+                got += 1
+            except LinkLostError:
+                self._raise_if_lost()
+            if got >= 2:
+                self._stats.baud_switches += 1
+                log.info("%s: switched to %d baud", self.url, target)
+                return True
+            self._write([_PULSE])
+        with self._write_lock:
+            self._t.set_baud(old)
+        self._stats.baud_reverts += 1
+        self._last_sip_mono = time.monotonic()
+        log.warning(
+            "%s: no answer at %d baud within %.1f s: back at %d baud",
+            self.url, target, timeout_s, old,
+        )
+        self._write([_PULSE])
+        return False
+
+    # --- waiting ------------------------------------------------------------------------------
+    def wait_sip(self, timeout_s: float, *, after: int = 0) -> SipEvent:
+        """The newest SIP with ``seq > after``; waits up to ``timeout_s`` real seconds.
+
+        Raises:
+            LinkLostError: none arrived in time, or the link is lost (a TimeoutError).
+            NotConnectedError: the client is closed.
+        """
+        end = time.monotonic() + max(0.0, timeout_s)
+        with self._cond:
+            while True:
+                if self._closed:
+                    raise NotConnectedError(f"{self.url}: client is closed")
+                if self._link_lost is not None:
+                    raise LinkLostError(f"{self.url}: link lost ({self._link_lost})")
+                latest = self._latest
+                if latest is not None and latest.seq > after:
+                    return latest
+                left = end - time.monotonic()
+                if left <= 0:
+                    age = time.monotonic() - self._last_sip_mono
+                    raise LinkLostError(
+                        f"{self.url}: no SIP within {timeout_s:.3g} s (last one {age:.2f} s ago)"
+                    )
+                self._cond.wait(left)
+
+    def _raise_if_lost(self) -> None:
+        if self._link_lost is not None:
+            raise LinkLostError(f"{self.url}: link lost ({self._link_lost})")
+        if self._closed:
+            raise NotConnectedError(f"{self.url}: client is closed")
+
+    # --- the reader thread -----------------------------------------------------------------------
+    def _run_reader(self) -> None:
+        try:
+            while not self._stop.is_set():
+                try:
+                    chunk = self._t.read(4096, self._read_timeout_s)
+                except TransportError as exc:
+                    if not self._stop.is_set():
+                        self._declare_lost(f"I/O error: {exc}")
+                    return
+                now = time.monotonic()
+                if chunk:
+                    self._last_rx_mono = now
+                    self._on_bytes(chunk, now)
+                    self._nap_for_rest_of_packet()
+                elif self._deframer.pending and now - self._last_rx_mono > 0.1:
+                    # ARIA abandons a packet after 100 ms without bytes
+                    self._on_packets(self._deframer.flush(), now)
+                    self._report_skipped(now)
+                if not self._opened or self._stop.is_set():
+                    continue
+                if now - self._last_sip_mono > self.link_timeout_s:
+                    self._declare_lost(f"no SIP for {self.link_timeout_s:.3g} s")
+                    return
+                if now - self._last_tx_mono >= self.keepalive_s:
+                    try:
+                        self._write([_PULSE])
+                        self._stats.keepalives += 1
+                    except (TransportError, LinkLostError):
+                        return
+        except Exception:  # a bug here must not leave a silent, half-dead session
+            log.exception("reader thread crashed")
+            self._declare_lost("reader thread crashed (see log)")
+
+    def _nap_for_rest_of_packet(self) -> None:
+        """On a serial line, sleep while the rest of a partial packet is still on the wire.
+
+        At 9600 baud a SIP trickles in over ~90 ms, byte by byte; waking for each byte costs
+        CPU for nothing. We wake a little before its last byte can arrive (90 % of the
+        remaining wire time, at most 20 ms at a time), so the latency is unchanged.
+        """
+        pending = self._deframer.pending
+        if pending < 3 or not self._t.is_serial:
+            return
+        count = self._rx_pending[-pending + 2]
+        need = count + 3 - pending
+        if need <= 1:
+            return
+        nap = min(0.02, 0.9 * (need - 1) * 10.0 / max(1, self._t.baud))
+        if nap > 0.001:
+            self._stop.wait(nap)
+
+    def _on_bytes(self, chunk: bytes, now: float) -> None:
+        d = self._deframer
+        bad = d.bad_checksums
+        self._rx_pending += chunk
+        self._on_packets(d.feed(chunk), now)
+        self._report_skipped(now)
+        if d.bad_checksums != bad and self._opened and not self._stop.is_set():
+            # Most likely a SIP lost to line noise. ARIA runs its cycle anyway when the SIP
+            # does not come; a PULSE is the least we can send (it only feeds the watchdog),
+            # and it ends the cycle of a lockstep emulator, which waits for the client.
+            with contextlib.suppress(TransportError, LinkLostError):
+                self._write([_PULSE])
+
+    def _report_skipped(self, now: float) -> None:
+        """Tap the bytes the deframer discarded (everything before its pending tail)."""
+        extra = len(self._rx_pending) - self._deframer.pending
+        if extra > 0:
+            junk = bytes(self._rx_pending[:extra])
+            del self._rx_pending[:extra]
+            t = self._clock()
+            self._ring.append(Frame("rx", t, junk))
+            if self._taps:
+                self._call_taps(self._taps, "rx", t, junk, None)
+
+    def _on_packets(self, packets: list[bytes], now: float) -> None:
+        if not packets:
+            return
+        t = self._clock()
+        for raw in packets:
+            i = self._rx_pending.find(raw)
+            if i > 0:
+                junk = bytes(self._rx_pending[:i])
+                self._ring.append(Frame("rx", t, junk))
+                if self._taps:
+                    self._call_taps(self._taps, "rx", t, junk, None)
+            if i >= 0:
+                del self._rx_pending[: i + len(raw)]
+            self._on_packet(raw, t, now)
+
+    def _on_packet(self, raw: bytes, t: float, now: float) -> None:
+        self._stats.rx_packets += 1
+        self._ring.append(Frame("rx", t, raw))
+        if log.isEnabledFor(logging.DEBUG):
+            log.debug("rx %s", raw.hex(" "))
+        ptype = raw[3]
+        decoded: object | None = None
+        hsq = self._hs_queue
+        try:
+            if ptype in (PacketType.SIP_STOPPED, PacketType.SIP_MOVING) and self._opened:
+                decoded = decode_sip(raw)
+            elif ptype == PacketType.CONFIG:
+                decoded = decode_config(raw)
+            elif ptype == PacketType.IDENTITY and len(raw) > 6:
+                decoded = decode_identity(raw)
+        except ProtocolError as exc:
+            self._stats.decode_errors += 1
+            log.warning("undecodable 0x%02X packet (%s): %s", ptype, exc, raw.hex(" "))
+        taps = self._taps
+        if taps:
+            self._call_taps(taps, "rx", t, raw, decoded)
+        if hsq is not None and not self._opened:
+            hsq.put(raw)
+        if isinstance(decoded, ConfigPacket):
+            self.config = decoded
+            self._config_event.set()
+        for fn in self._listeners.get(ptype, ()):
+            try:
+                fn(t, raw, decoded)
+            except Exception:
+                self._stats.callback_errors += 1
+                if self._stats.callback_errors <= 3:
+                    log.exception("listener %r raised (I/O continues)", fn)
+        if isinstance(decoded, MotorSIP):
+            self._publish_sip(raw, decoded, t, now)
+        elif ptype in (PacketType.RESET, PacketType.RESET_DATA) and self._opened:
+            self._declare_lost(f"robot reported a controller reset (0x{ptype:02X})")
+
+    def _publish_sip(self, raw: bytes, sip: MotorSIP, t: float, now: float) -> None:
+        st = self._stats
+        st.sips += 1
+        cycle = _SIP_CYCLE_S
+        cfg = self.config
+        sip_cycle_ms = getattr(cfg, "sip_cycle_ms", None) if cfg is not None else None
+        if isinstance(sip_cycle_ms, int) and sip_cycle_ms > 0:
+            cycle = sip_cycle_ms / 1000.0
+        if self._last_sip_t is not None:
+            gap = t - self._last_sip_t
+            if gap > 1.5 * cycle:
+                st.sips_lost += round(gap / cycle) - 1
+        self._last_sip_t = t
+        self._last_sip_mono = now
+        self._sonar_on = self._sonar_on or bool(sip.flags & Flags.SONARS)
+        self._seq += 1
+        event = SipEvent(self._seq, t, now, raw, sip)
+        hook = self._sip_hook
+        if hook is not None:
+            try:
+                event = replace(event, extra=hook(event))
+            except Exception:
+                st.callback_errors += 1
+                log.exception("SIP hook raised (I/O continues)")
+        with self._cond:
+            self._latest = event
+            self._cond.notify_all()
+
+    def _declare_lost(self, reason: str, *, locked: bool = False) -> None:
+        """Mark the link lost, try to stop the robot, close the port, wake every waiter."""
+        if self._link_lost is not None or self._closed:
+            return
+        self._link_lost = reason
+        log.error("%s: link lost: %s; stopping the robot and closing the port", self.url, reason)
+        if not locked:
+            self._write_lock.acquire()
+        try:
+            if not self._t.closed:
+                t = self._clock()
+                stop = (_STOP_PACKETS[:9], _STOP_PACKETS[9:], _CLOSE)
+                for p in stop:
+                    self._ring.append(Frame("tx", t, p))
+                    if self._taps:
+                        self._call_taps(self._taps, "tx", t, p, decode_command(p))
+                with contextlib.suppress(TransportError):
+                    self._t.write(b"".join(stop))
+                self._close_sent = True
+                self._t.close()
+        finally:
+            if not locked:
+                self._write_lock.release()
+        self._stop.set()
+        self._config_event.set()
+        with self._cond:
+            self._cond.notify_all()
+
+    # --- closing -------------------------------------------------------------------------------
+    def close(self) -> None:
+        """VEL 0, RVEL 0, SONAR 0 (if sonar was on), CLOSE; join the reader; close the port.
+
+        After the stop it waits for one more SIP (at most 0.2 s) before CLOSE. Idempotent,
+        never raises for a dead link (the writes are best effort then). If an
+        interrupt (Ctrl-C) breaks into it, calling it again sends the stop and CLOSE again.
+        """
+        with self._close_lock:
+            self._closed = True  # no new commands from here on
+            if self._close_done:
+                return
+            if not self._close_sent:
+                if not self._t.closed:
+                    try:
+                        live = self._opened and self._link_lost is None
+                        if live and self._stop_seq is not None:
+                            # Already stopped (stop(); close()): let its SIP come first, so
+                            # a lockstep run ends the same way every time.
+                            self._wait_newer(self._stop_seq, 0.2)
+                        seq = self._seq
+                        self._closing_write([_STOP_PACKETS[:9], _STOP_PACKETS[9:]])
+                        if live:
+                            # One SIP after the stop (<= 0.2 s) before CLOSE: the robot
+                            # took it, and the end of a lockstep run is deterministic.
+                            self._wait_newer(seq, 0.2)
+                        rest = [_SONAR_OFF, _CLOSE] if self._sonar_on else [_CLOSE]
+                        self._closing_write(rest)
+                    except (TransportError, LinkLostError) as exc:
+                        log.debug("%s: stop/CLOSE not sent: %s", self.url, exc)
+                # only reached when not interrupted: a Ctrl-C above lets a second close()
+                # send the stop and CLOSE again
+                self._close_sent = True
+            self._stop.set()
+            reader = self._reader
+            if reader is not None and reader is not threading.current_thread():
+                reader.join(timeout=2.0)
+                if reader.is_alive():
+                    log.error("%s: reader thread did not stop", self.url)
+            with self._write_lock:
+                self._t.close()
+            if self._rx_pending and self._taps:  # a partial packet left at the end
+                self._call_taps(self._taps, "rx", self._clock(), bytes(self._rx_pending), None)
+            self._rx_pending.clear()
+            self._config_event.set()
+            with self._cond:
+                self._cond.notify_all()
+            self._close_done = True
+
+    def _wait_newer(self, seq: int, timeout_s: float) -> None:
+        end = time.monotonic() + timeout_s
+        with self._cond:
+            while self._seq <= seq and self._link_lost is None:
+                left = end - time.monotonic()
+                if left <= 0:
+                    return
+                self._cond.wait(left)
+
+    def _closing_write(self, packets: list[bytes]) -> None:
+        with self._write_lock:
+            if self._t.closed:
+                return
+            t = self._clock()
+            for p in packets:
+                self._ring.append(Frame("tx", t, p))
+                if self._taps:
+                    self._call_taps(self._taps, "tx", t, p, decode_command(p))
+            self._t.write(b"".join(packets))
+            self._stats.tx_packets += len(packets)
+
+    def _note_frames(self, exc: BaseException) -> None:
+        frames = self.last_frames()[-8:]
+        if frames:
+            exc.add_note("last frames:\n  " + "\n  ".join(str(f) for f in frames))
+
+    def __enter__(self) -> ArcosClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        if not getattr(self, "_closed", True) and getattr(self, "_opened", False):
+            log.warning("ArcosClient for %s was never closed", getattr(self._t, "url", "?"))
+
+    def __repr__(self) -> str:
+        state = (
+            "closed" if self._closed else
+            f"lost ({self._link_lost})" if self._link_lost else
+            "open" if self._opened else "not connected"
+        )
+        return f"<ArcosClient {self.url} {state}>"
+
+
+def describe_flags(flags: int) -> str:
+    """Human text for a FLAGS word (``"motors on, sonar 1-4, e-stop"``)."""
+    parts = ["motors on" if flags & Flags.MOTORS_ENABLED else "motors off"]
+    sonar = [str(i + 1) for i in range(4) if flags & (Flags.SONAR_ARRAY1 << i)]
+    if sonar:
+        parts.append("sonar " + ",".join(sonar))
+    if flags & Flags.ESTOP:
+        parts.append("e-stop pressed")
+    if flags & Flags.ESTALL:
+        parts.append("e-stall engaged")
+    return ", ".join(parts)
+
+
+__all__ = [
+    "FALLBACK_BAUDS",
+    "ArcosClient",
+    "ClientStats",
+    "Clock",
+    "ConnectSettings",
+    "Frame",
+    "Listener",
+    "SipEvent",
+    "Tap",
+    "describe_flags",
+]

@@ -1,0 +1,37 @@
+"""The software Pioneer: an ARCOS robot emulator that ARIA, p2os, soar and p3dx accept.
+
+Layer: ``p3dx.emulator``; imports only ``p3dx.protocol``, ``p3dx.params`` and
+``p3dx.errors`` (DESIGN §1), so it is a real protocol peer, not a mock of the client.
+
+    from p3dx.emulator import Emulator, serve_pty
+    with serve_pty(Emulator(dynamics="ideal"), clock="lockstep") as emu:
+        robot = p3dx.connect(emu.url, clock=emu.sim_time)   # emu.path is /dev/pts/N
+
+- :class:`Emulator` (``server.py``): the sans-I/O robot side and its physics model.
+- :class:`RobotModel`, :class:`Dynamics`, :data:`PRESETS` (``model.py``): the physics.
+- :class:`FaultPlan` (``faults.py``): scripted faults, ``FaultPlan.parse("drop=0.1,…")``.
+- :func:`serve_pty`, :func:`serve_tcp`, :class:`EmulatorHandle` (``serve.py``): I/O + clocks.
+"""
+
+from __future__ import annotations
+
+from p3dx.emulator.faults import FaultPlan, Window
+from p3dx.emulator.model import PRESETS, Dynamics, Limits, RobotModel, load_dynamics
+from p3dx.emulator.serve import ClockSpec, EmulatorHandle, serve_pty, serve_tcp
+from p3dx.emulator.server import Counters, Emulator
+
+__all__ = [
+    "PRESETS",
+    "ClockSpec",
+    "Counters",
+    "Dynamics",
+    "Emulator",
+    "EmulatorHandle",
+    "FaultPlan",
+    "Limits",
+    "RobotModel",
+    "Window",
+    "load_dynamics",
+    "serve_pty",
+    "serve_tcp",
+]

@@ -1,0 +1,477 @@
+"""Pure physics of the software Pioneer: velocity dynamics, ARCOS limits, unicycle pose.
+
+Layer: ``p3dx.emulator`` (no I/O, no clock: time only enters through :meth:`RobotModel.step`).
+
+The plant is the velocity-input model of docs/dynamics.md §1.1 (Martins/De La Cruz/Carelli)::
+
+    du/dt = (θ3/θ1)·w² − (θ4/θ1)·u + u_ref/θ1
+    dw/dt = −(θ5/θ2)·u·w − (θ6/θ2)·w + w_ref/θ2
+
+with the limits of Martins' simulator block (§1.2): the derivatives are saturated at the
+SETA/SETRA acceleration (while |v| grows) or deceleration (while it shrinks) before
+integration, and |u|, |w| never grow past the TransVelMax/RotVelMax in force when the
+current command was given. ``u_ref``/``w_ref`` are the ARCOS set-points: the last VEL/RVEL
+(or the output of the MOVE/HEAD position servo), clamped to TransVelMax/RotVelMax.
+
+The ``ideal`` preset has no dynamics: each velocity follows its set-point exactly along the
+ARCOS trapezoid (accelerating at SETA/SETRA, no lag, unity gain), which makes test
+expectations exact. An e-stop brake always uses that ideal ramp at the Top deceleration.
+
+Integration: fixed sub-steps of at most ``substep_s`` (5 ms) inside each ``step(dt)``,
+classical RK4 for the dynamic presets (set-points held per sub-step), exact ramps for
+``ideal``. Units are SI throughout (m, rad, s); the server converts the wire's mm and deg.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
+
+from p3dx.errors import ConfigError
+
+# Velocities below these with a zero set-point count as stopped (snapped to exactly 0), so an
+# exponentially decaying plant reports "stopped" (SIP type 0x32) in finite time.
+_STOP_EPS_M_S = 1e-4
+_STOP_EPS_RAD_S = 1e-4
+# MOVE/HEAD finish tolerances.
+_MOVE_DONE_M = 0.0005
+_HEAD_DONE_RAD = math.radians(0.05)
+
+
+@dataclass(frozen=True, slots=True)
+class Dynamics:
+    """A named parameter set θ1..θ6 of the velocity model; ``theta=None`` means ideal.
+
+    Units (docs/dynamics.md §1.1): θ1, θ2 [s]; θ3 [s·m/rad²]; θ4 [–]; θ5 [s/m]; θ6 [–].
+    """
+
+    name: str
+    theta: tuple[float, float, float, float, float, float] | None
+
+    def __post_init__(self) -> None:
+        if self.theta is None:
+            return
+        if len(self.theta) != 6 or not all(math.isfinite(t) for t in self.theta):
+            raise ConfigError(f"dynamics {self.name!r}: theta must be 6 finite numbers")
+        t1, t2, _, t4, _, t6 = self.theta
+        if min(t1, t2, t4, t6) <= 0:
+            raise ConfigError(
+                f"dynamics {self.name!r}: theta1, theta2, theta4 and theta6 must be > 0"
+            )
+
+    @property
+    def ideal(self) -> bool:
+        """True for the no-dynamics preset."""
+        return self.theta is None
+
+    @property
+    def tau_u_s(self) -> float:
+        """Translational time constant θ1/θ4 in s (0 for ideal)."""
+        return 0.0 if self.theta is None else self.theta[0] / self.theta[3]
+
+    @property
+    def tau_w_s(self) -> float:
+        """Rotational time constant θ2/θ6 in s (0 for ideal)."""
+        return 0.0 if self.theta is None else self.theta[1] / self.theta[5]
+
+    @property
+    def gain_u(self) -> float:
+        """Steady-state u/u_ref = 1/θ4 when w = 0 (1 for ideal)."""
+        return 1.0 if self.theta is None else 1.0 / self.theta[3]
+
+    @property
+    def gain_w(self) -> float:
+        """Steady-state w/w_ref = 1/θ6 when u = 0 (1 for ideal)."""
+        return 1.0 if self.theta is None else 1.0 / self.theta[5]
+
+
+PRESETS: Mapping[str, Dynamics] = MappingProxyType(
+    {
+        # Martins' P3-DX with SICK laser (docs/dynamics.md §1.3, source A).
+        "laser": Dynamics("laser", (0.2604, 0.2509, -0.000499, 0.9965, 0.00263, 1.0768)),
+        "no-laser": Dynamics("no-laser", (0.5338, 0.2168, -0.0134, 0.9560, -0.0843, 1.0590)),
+        "laut": Dynamics("laut", (0.2183, 0.1918, -0.0050, 0.9993, -0.0279, 1.0142)),
+        "ideal": Dynamics("ideal", None),
+    }
+)
+
+
+def load_dynamics(spec: str | Path | Dynamics) -> Dynamics:
+    """A :class:`Dynamics` from a preset name, a TOML file path, or a ready object.
+
+    The TOML file holds ``[dynamics]`` with ``theta = [θ1, …, θ6]`` and an optional ``name``
+    (what ``p3dx identify`` writes). Raises :class:`~p3dx.errors.ConfigError` (one line) for
+    an unknown name, an unreadable file or bad values.
+    """
+    if isinstance(spec, Dynamics):
+        return spec
+    text = str(spec)
+    if text in PRESETS:
+        return PRESETS[text]
+    path = Path(text)
+    if path.suffix.lower() != ".toml" and not path.is_file():
+        raise ConfigError(
+            f"unknown dynamics {text!r}: use one of {', '.join(PRESETS)} or a .toml file"
+        )
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"cannot read dynamics file {text}: {exc.strerror or exc}") from exc
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"dynamics file {text}: not valid TOML ({exc})") from exc
+    section = data.get("dynamics")
+    if not isinstance(section, dict):
+        raise ConfigError(f"dynamics file {text}: no [dynamics] table")
+    theta = section.get("theta")
+    if (
+        not isinstance(theta, list)
+        or len(theta) != 6
+        or not all(isinstance(t, int | float) and not isinstance(t, bool) for t in theta)
+    ):
+        raise ConfigError(f"dynamics file {text}: [dynamics] theta must be a list of 6 numbers")
+    name = section.get("name", path.stem)
+    if not isinstance(name, str):
+        raise ConfigError(f"dynamics file {text}: [dynamics] name must be a string")
+    t = tuple(float(v) for v in theta)
+    try:
+        return Dynamics(name, (t[0], t[1], t[2], t[3], t[4], t[5]))
+    except ConfigError as exc:
+        raise ConfigError(f"dynamics file {text}: {exc}") from None
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """Working motion limits in SI (the FLASH defaults of docs/dynamics.md §4).
+
+    ``brake_*`` is the e-stop deceleration (the Top acceleration values).
+    """
+
+    v_max_m_s: float = 0.75
+    w_max_rad_s: float = math.radians(100.0)
+    accel_m_s2: float = 0.3
+    decel_m_s2: float = 0.3
+    rot_accel_rad_s2: float = math.radians(100.0)
+    rot_decel_rad_s2: float = math.radians(100.0)
+    brake_m_s2: float = 2.0
+    rot_brake_rad_s2: float = math.radians(300.0)
+
+
+def _wrap(angle: float) -> float:
+    """Angle normalised to (-pi, pi]."""
+    a = math.fmod(angle + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+def _ramp(v: float, target: float, accel: float, decel: float, h: float) -> float:
+    """Move ``v`` toward ``target`` for ``h`` s: ``accel`` while |v| grows, else ``decel``."""
+    diff = target - v
+    if diff == 0.0:
+        return v
+    growing = v == 0.0 or (diff > 0.0) == (v > 0.0)
+    rate = accel if growing else decel
+    step = rate * h
+    if not growing and abs(v) < step and abs(diff) > abs(v):
+        # Crossing zero: spend part of the step decelerating, the rest accelerating.
+        rest = h - abs(v) / decel if decel > 0 else 0.0
+        nv = math.copysign(min(abs(target), accel * rest), diff)
+        return nv
+    if abs(diff) <= step:
+        return target
+    return v + math.copysign(step, diff)
+
+
+def _sat(d: float, v: float, accel: float, decel: float) -> float:
+    """Saturate a derivative ``d`` of velocity ``v`` at ``accel`` (|v| growing) or ``decel``."""
+    lim = accel if (v == 0.0 or (d > 0.0) == (v > 0.0)) else decel
+    if d > lim:
+        return lim
+    if d < -lim:
+        return -lim
+    return d
+
+
+class RobotModel:
+    """The robot's motion: ARCOS set-points and limits, velocity dynamics and true pose.
+
+    State (SI): true pose ``x_m``, ``y_m``, ``theta_rad`` (axle centre, world frame,
+    theta in (-pi, pi]), velocities ``u_m_s``, ``w_rad_s``, an odometry frame reset by
+    :meth:`reset_odometry`, and integrated wheel travel for the encoder counts.
+    Raises ``ValueError`` for non-finite commands or ``dt < 0``.
+    """
+
+    def __init__(
+        self,
+        dynamics: str | Path | Dynamics = "laser",
+        *,
+        pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        diff_conv_rad_s_per_mm_s: float = 0.0056,
+        limits: Limits | None = None,
+        substep_s: float = 0.005,
+    ) -> None:
+        if not all(math.isfinite(p) for p in pose):
+            raise ValueError(f"initial pose must be finite, got {pose!r}")
+        if not (0.0 < substep_s <= 0.005) or diff_conv_rad_s_per_mm_s <= 0:
+            raise ValueError("substep_s must be in (0, 0.005] and diff_conv > 0")
+        self.dynamics = load_dynamics(dynamics)
+        self.diff_conv = diff_conv_rad_s_per_mm_s
+        self.limits = limits or Limits()
+        self.substep_s = substep_s
+        self.x_m, self.y_m, self.theta_rad = float(pose[0]), float(pose[1]), _wrap(pose[2])
+        self.u_m_s = 0.0
+        self.w_rad_s = 0.0
+        self.left_travel_m = 0.0
+        self.right_travel_m = 0.0
+        # Odometry frame: odom = odom0 + R(odom_th0 - true_th0)·(p - p0).
+        self._odom0 = (0.0, 0.0, 0.0)
+        self._true0 = (self.x_m, self.y_m, self.theta_rad)
+        # Set-points. Translation: ("vel", v) or ("move", remaining_m); rotation: ("vel", w)
+        # or ("head", target odometry heading).
+        self._trans_mode = "vel"
+        self._v_cmd = 0.0
+        self._move_left_m = 0.0
+        self._rot_mode = "vel"
+        self._w_cmd = 0.0
+        self._head_target = 0.0
+        self._v_cap = self.limits.v_max_m_s
+        self._w_cap = self.limits.w_max_rad_s
+        self.hold = False  # watchdog / motors off: set-points kept, effective refs 0
+        self.braking = False  # e-stop: brake at Top deceleration until both speeds are 0
+        self.stall_left = False
+        self.stall_right = False
+
+    # ------------------------------------------------------------------ commands (SI)
+    def _finite(self, value: float) -> float:
+        if not math.isfinite(value):
+            raise ValueError(f"command must be finite, got {value!r}")
+        return float(value)
+
+    def command_velocity(self, v_m_s: float) -> None:
+        """VEL: translational set-point, clamped to ±TransVelMax."""
+        cap = self.limits.v_max_m_s
+        self._trans_mode = "vel"
+        self._v_cmd = max(-cap, min(cap, self._finite(v_m_s)))
+        self._v_cap = cap
+
+    def command_rotation(self, w_rad_s: float) -> None:
+        """RVEL/ROTATE: rotational set-point, clamped to ±RotVelMax."""
+        cap = self.limits.w_max_rad_s
+        self._rot_mode = "vel"
+        self._w_cmd = max(-cap, min(cap, self._finite(w_rad_s)))
+        self._w_cap = cap
+
+    def command_move(self, distance_m: float) -> None:
+        """MOVE: travel ``distance_m`` (+ forward) along the path at up to TransVelMax."""
+        self._trans_mode = "move"
+        self._move_left_m = self._finite(distance_m)
+        self._v_cap = self.limits.v_max_m_s
+
+    def command_heading(self, theta_odom_rad: float) -> None:
+        """HEAD: turn to an absolute odometry heading at up to RotVelMax, then hold it."""
+        self._rot_mode = "head"
+        self._head_target = _wrap(self._finite(theta_odom_rad))
+        self._w_cap = self.limits.w_max_rad_s
+
+    def command_delta_heading(self, delta_rad: float) -> None:
+        """DHEAD: turn by ``delta_rad`` (+ CCW) relative to the current heading."""
+        self.command_heading(self.odometry()[2] + self._finite(delta_rad))
+
+    def command_delta_setpoint(self, delta_rad: float) -> None:
+        """DCHEAD: turn by ``delta_rad`` relative to the last heading set-point."""
+        base = self._head_target if self._rot_mode == "head" else self.odometry()[2]
+        self.command_heading(base + self._finite(delta_rad))
+
+    def command_wheels(self, left_m_s: float, right_m_s: float) -> None:
+        """VEL2: wheel speeds, broken into translation and rotation (then the usual limits)."""
+        left, right = self._finite(left_m_s), self._finite(right_m_s)
+        self.command_velocity((left + right) / 2.0)
+        self.command_rotation((right - left) / 2.0 * 1000.0 * self.diff_conv)
+
+    def command_stop(self) -> None:
+        """STOP: zero set-points; slow down at the normal deceleration."""
+        self.command_velocity(0.0)
+        self.command_rotation(0.0)
+
+    def emergency_stop(self) -> None:
+        """ESTOP: zero set-points and brake at the Top deceleration until stopped."""
+        self.command_stop()
+        self.braking = not self.stopped
+
+    def set_limits(self, limits: Limits) -> None:
+        """New working limits; they apply to later commands, not to a motion in progress."""
+        self.limits = limits
+
+    def reset_limits(self, limits: Limits) -> None:
+        """Limits back to ``limits`` and every set-point cleared (session end)."""
+        self.limits = limits
+        self.command_stop()
+        self.hold = False
+
+    def reset_odometry(self, x_m: float = 0.0, y_m: float = 0.0, theta_rad: float = 0.0) -> None:
+        """SETO: the odometry pose becomes (x, y, theta) here; the true pose is unchanged."""
+        self._odom0 = (self._finite(x_m), self._finite(y_m), _wrap(self._finite(theta_rad)))
+        self._true0 = (self.x_m, self.y_m, self.theta_rad)
+        if self._rot_mode == "head":
+            self._rot_mode, self._w_cmd = "vel", 0.0
+
+    # ------------------------------------------------------------------ observation
+    @property
+    def true_pose(self) -> tuple[float, float, float]:
+        """Axle-centre pose in the world frame: (x m, y m, theta rad in (-pi, pi])."""
+        return (self.x_m, self.y_m, self.theta_rad)
+
+    def odometry(self) -> tuple[float, float, float]:
+        """The pose the robot reports: (x m, y m, theta rad) in the odometry frame."""
+        ox, oy, oth = self._odom0
+        tx, ty, tth = self._true0
+        rot = oth - tth
+        c, s = math.cos(rot), math.sin(rot)
+        dx, dy = self.x_m - tx, self.y_m - ty
+        return (ox + c * dx - s * dy, oy + s * dx + c * dy, _wrap(self.theta_rad + rot))
+
+    def wheel_speeds_m_s(self) -> tuple[float, float]:
+        """(left, right) wheel speeds in m/s: v ∓ w / DiffConvFactor."""
+        dw = self.w_rad_s / self.diff_conv / 1000.0
+        return (self.u_m_s - dw, self.u_m_s + dw)
+
+    @property
+    def heading_setpoint(self) -> float | None:
+        """The HEAD servo's target odometry heading in rad, or None in velocity mode."""
+        return self._head_target if self._rot_mode == "head" else None
+
+    @property
+    def stopped(self) -> bool:
+        """Both velocities exactly zero."""
+        return self.u_m_s == 0.0 and self.w_rad_s == 0.0
+
+    # ------------------------------------------------------------------ integration
+    def _refs(self) -> tuple[float, float]:
+        """Effective set-points (u_ref, w_ref) for the next sub-step, from the servo modes.
+
+        The MOVE/HEAD servos follow ``min(cap, sqrt(decel·|e|), k·|e|)``: a braking curve at
+        half the deceleration, so that the linear end zone (gain k) needs no more than it.
+        """
+        dyn = self.dynamics
+        if self._trans_mode == "move":
+            rem = self._move_left_m
+            if abs(rem) < _MOVE_DONE_M:
+                self._trans_mode, self._v_cmd = "vel", 0.0
+                u_ref = 0.0
+            else:
+                k = 20.0 if dyn.ideal else 1.0 / (4.0 * dyn.tau_u_s)
+                mag = min(self._v_cap, math.sqrt(self.limits.decel_m_s2 * abs(rem)),
+                          k * abs(rem))
+                u_ref = math.copysign(mag, rem)
+        else:
+            u_ref = self._v_cmd
+        if self._rot_mode == "head":
+            err = _wrap(self._head_target - self.odometry()[2])
+            if abs(err) < _HEAD_DONE_RAD:
+                w_ref = 0.0
+            else:
+                k = 20.0 if dyn.ideal else 1.0 / (4.0 * dyn.tau_w_s)
+                mag = min(self._w_cap, math.sqrt(self.limits.rot_decel_rad_s2 * abs(err)),
+                          k * abs(err))
+                w_ref = math.copysign(mag, err)
+        else:
+            w_ref = self._w_cmd
+        if self.hold or self.braking:
+            return 0.0, 0.0
+        return u_ref, w_ref
+
+    def _derivs(
+        self, u: float, w: float, th: float, u_ref: float, w_ref: float
+    ) -> tuple[float, float, float, float, float]:
+        t1, t2, t3, t4, t5, t6 = self.dynamics.theta  # type: ignore[misc]
+        lim = self.limits
+        du = _sat((t3 * w * w - t4 * u + u_ref) / t1, u, lim.accel_m_s2, lim.decel_m_s2)
+        dw = _sat((-t5 * u * w - t6 * w + w_ref) / t2, w, lim.rot_accel_rad_s2,
+                  lim.rot_decel_rad_s2)
+        return du, dw, u * math.cos(th), u * math.sin(th), w
+
+    def _substep(self, h: float) -> None:
+        u0, w0, th0 = self.u_m_s, self.w_rad_s, self.theta_rad
+        left0, right0 = self.wheel_speeds_m_s()
+        u_ref, w_ref = self._refs()
+        lim = self.limits
+        if self.braking or self.dynamics.ideal:
+            if self.braking:
+                u1 = _ramp(u0, 0.0, lim.brake_m_s2, lim.brake_m_s2, h)
+                w1 = _ramp(w0, 0.0, lim.rot_brake_rad_s2, lim.rot_brake_rad_s2, h)
+            else:
+                u1 = _ramp(u0, u_ref, lim.accel_m_s2, lim.decel_m_s2, h)
+                w1 = _ramp(w0, w_ref, lim.rot_accel_rad_s2, lim.rot_decel_rad_s2, h)
+            # Pose: exact for a linear velocity change is overkill; the trapezoid rule is
+            # second order and matches the ramp.
+            um, wm = (u0 + u1) / 2.0, (w0 + w1) / 2.0
+            thm = th0 + wm * h / 2.0
+            dx, dy, dth = um * math.cos(thm) * h, um * math.sin(thm) * h, wm * h
+        else:
+            d1 = self._derivs(u0, w0, th0, u_ref, w_ref)
+            d2 = self._derivs(u0 + d1[0] * h / 2, w0 + d1[1] * h / 2, th0 + d1[4] * h / 2,
+                              u_ref, w_ref)
+            d3 = self._derivs(u0 + d2[0] * h / 2, w0 + d2[1] * h / 2, th0 + d2[4] * h / 2,
+                              u_ref, w_ref)
+            d4 = self._derivs(u0 + d3[0] * h, w0 + d3[1] * h, th0 + d3[4] * h, u_ref, w_ref)
+            inc = [(a + 2 * b + 2 * c + d) * h / 6.0 for a, b, c, d in zip(d1, d2, d3, d4,
+                                                                            strict=True)]
+            u1, w1 = u0 + inc[0], w0 + inc[1]
+            dx, dy, dth = inc[2], inc[3], inc[4]
+            um = (u0 + u1) / 2.0
+            # Velocities never grow past the cap in force when the command was given.
+            if abs(u1) > self._v_cap and abs(u1) > abs(u0):
+                u1 = math.copysign(max(self._v_cap, abs(u0)), u1)
+            if abs(w1) > self._w_cap and abs(w1) > abs(w0):
+                w1 = math.copysign(max(self._w_cap, abs(w0)), w1)
+            if u_ref == 0.0 and abs(u1) < _STOP_EPS_M_S:
+                u1 = 0.0
+            if w_ref == 0.0 and abs(w1) < _STOP_EPS_RAD_S:
+                w1 = 0.0
+        if self.stall_left or self.stall_right:
+            u1, w1, dx, dy, dth = self._apply_stall(u1, w1, dx, dy, dth, th0, h)
+            um = u1
+        self.u_m_s, self.w_rad_s = u1, w1
+        self.x_m += dx
+        self.y_m += dy
+        self.theta_rad = _wrap(th0 + dth)
+        if self._trans_mode == "move":
+            self._move_left_m -= um * h
+        left, right = self.wheel_speeds_m_s()
+        self.left_travel_m += (left0 + left) / 2.0 * h
+        self.right_travel_m += (right0 + right) / 2.0 * h
+        if self.braking and self.stopped:
+            self.braking = False
+
+    def _apply_stall(
+        self, u: float, w: float, dx: float, dy: float, dth: float, th0: float, h: float
+    ) -> tuple[float, float, float, float, float]:
+        """A stalled wheel does not turn: re-derive (u, w) and the pose step from the wheels."""
+        dw = w / self.diff_conv / 1000.0
+        left, right = u - dw, u + dw
+        if self.stall_left:
+            left = 0.0
+        if self.stall_right:
+            right = 0.0
+        u = (left + right) / 2.0
+        w = (right - left) / 2.0 * 1000.0 * self.diff_conv
+        thm = th0 + w * h / 2.0
+        return u, w, u * math.cos(thm) * h, u * math.sin(thm) * h, w * h
+
+    def step(self, dt: float) -> None:
+        """Advance the model by ``dt`` seconds (set-points held), in sub-steps.
+
+        Raises ``ValueError`` for a negative or non-finite ``dt``.
+        """
+        if not math.isfinite(dt) or dt < 0:
+            raise ValueError(f"dt must be finite and >= 0, got {dt!r}")
+        if dt == 0.0:
+            return
+        n = max(1, math.ceil(dt / self.substep_s - 1e-9))
+        h = dt / n
+        for _ in range(n):
+            self._substep(h)

@@ -1,0 +1,608 @@
+"""Run an :class:`~p3dx.emulator.server.Emulator` on a pty or on TCP, with a clock.
+
+Layer: ``p3dx.emulator`` (the I/O shell around the sans-I/O server). One thread per
+server, named ``p3dx-emulator-pty`` / ``p3dx-emulator-tcp``, joined by
+:meth:`EmulatorHandle.close`.
+
+Clocks (DESIGN §5):
+
+- ``"real"``: SIPs at absolute deadlines ``t0 + k·cycle``; a late wake-up skips the missed
+  ticks (counted in ``counters.tick_overruns``) instead of sending them back to back. The
+  model is advanced to the current time before each command is applied.
+- a float ``N``: the same, N times faster (cycle ``0.1/N`` s of wall time).
+- ``"lockstep"``: after each SIP the loop waits for the client's cycle to finish (an RVEL,
+  VEL2, PULSE, STOP or CLOSE, or ``lockstep_timeout_s`` = 1 s after the SIP), then
+  advances the model one cycle. Commands are answered as they arrive. A SIP dropped by a
+  fault does not wait; while the link is cut the loop runs at one cycle per cycle of wall
+  time. Emulated time stands still while no session is open.
+
+Serial-line realism on a pty (issue 8): the emulator keeps its own fd of the slave, so it
+reads the termios speed the client set (pyserial's ``baudrate``) with ``tcgetattr``. When
+``check_baud`` is on and that speed differs from the robot's HOSTBAUD rate, bytes in both
+directions are lost (counted in ``baud_mismatch_bytes``), as on a real line at the wrong
+rate. With ``pace`` on (default in real time) every byte is written no earlier than 10 bit
+times after the previous one at the robot's rate, so a 16-sonar SIP (89 bytes) takes 93 ms
+at 9600 baud.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import logging
+import math
+import os
+import select
+import socket
+import termios
+import threading
+import time
+import tty
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import MappingProxyType
+
+from p3dx.emulator.server import Emulator, Output
+from p3dx.errors import ConfigError, TransportError
+
+log = logging.getLogger(__name__)
+
+ClockSpec = str | float
+"""``"real"``, ``"lockstep"`` or a speed-up factor (``2.0`` = twice real time); checked at
+run time (ConfigError), so a plain ``str`` from a CLI is fine."""
+
+_BAUD_TO_TERMIOS = MappingProxyType({9600: termios.B9600, 19200: termios.B19200,
+                                     38400: termios.B38400, 57600: termios.B57600,
+                                     115200: termios.B115200})
+_TERMIOS_TO_BAUD = MappingProxyType({v: k for k, v in _BAUD_TO_TERMIOS.items()})
+_MAX_QUEUE_BYTES = 65536
+
+Tap = Callable[[str, float, bytes], None]
+"""``tap(direction, t_monotonic, data)``: ``"tx"`` right after bytes are written to the
+link, ``"rx"`` when bytes are read from it (before the emulator sees them)."""
+
+
+def _parse_clock(clock: ClockSpec) -> tuple[bool, float]:
+    """(lockstep, speed) from a clock spec. Raises ConfigError for anything else."""
+    if clock == "lockstep":
+        return True, 1.0
+    if clock == "real":
+        return False, 1.0
+    if isinstance(clock, int | float) and not isinstance(clock, bool):
+        speed = float(clock)
+        if math.isfinite(speed) and 0.01 <= speed <= 1000.0:
+            return False, speed
+    raise ConfigError(f"clock must be 'real', 'lockstep' or a speed 0.01-1000, got {clock!r}")
+
+
+@dataclass(slots=True)
+class _Pending:
+    due: float  # wall time the first byte may go
+    data: bytes
+    pos: int = 0
+    start: float | None = None  # wall time transmission started (pacing)
+
+
+class _Link:
+    """The current connection: a pty master or a TCP socket, non-blocking."""
+
+    def __init__(self, fd: int, *, sock: socket.socket | None = None,
+                 slave_fd: int | None = None) -> None:
+        self.fd = fd
+        self.sock = sock
+        self.slave_fd = slave_fd
+
+    def read(self) -> bytes | None:
+        """Available bytes; None at EOF or a dead link."""
+        try:
+            data = self.sock.recv(4096) if self.sock is not None else os.read(self.fd, 4096)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError as exc:
+            if exc.errno == errno.EIO and self.sock is None:
+                return b""  # pty with no slave open anywhere: nothing to read
+            return None
+        return data if data else None
+
+    def write(self, data: bytes) -> int:
+        """Write what fits now; returns the count (0 when the buffer is full)."""
+        try:
+            if self.sock is not None:
+                return self.sock.send(data)
+            return os.write(self.fd, data)
+        except (BlockingIOError, InterruptedError):
+            return 0
+
+    def client_baud(self) -> int | None:
+        """The rate the client set on the pty (slave termios ospeed), or None (TCP)."""
+        if self.slave_fd is None:
+            return None
+        try:
+            speed = termios.tcgetattr(self.slave_fd)[5]
+        except termios.error:
+            return None
+        return _TERMIOS_TO_BAUD.get(speed)
+
+
+class _Runner:
+    """The serve loop: one thread owning the link, the emulator and the clock."""
+
+    def __init__(
+        self,
+        emulator: Emulator,
+        *,
+        kind: str,
+        lockstep: bool,
+        speed: float,
+        lockstep_timeout_s: float,
+        pace: bool,
+        check_baud: bool,
+        link: _Link | None = None,
+        listener: socket.socket | None = None,
+    ) -> None:
+        self.emulator = emulator
+        self.kind = kind
+        self.lockstep = lockstep
+        self.speed = speed
+        self.lockstep_timeout_s = lockstep_timeout_s
+        self.pace = pace
+        self.check_baud = check_baud
+        self.link = link
+        self.listener = listener
+        self.queue: deque[_Pending] = deque()
+        self.line_free_at = 0.0
+        self.stop = threading.Event()
+        self.error: BaseException | None = None
+        self.on_event: Callable[[str], None] | None = None
+        self.taps: list[Tap] = []
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
+        self._wall0 = time.monotonic()
+        self._sim0 = emulator.time_s
+        self.thread = threading.Thread(target=self._main, name=f"p3dx-emulator-{kind}",
+                                       daemon=True)
+
+    # ---------------------------------------------------------------- time
+    def sim_time(self) -> float:
+        """Emulated seconds: the emulator's clock (lockstep) or scaled wall time."""
+        if self.lockstep:
+            return self.emulator.time_s
+        return self._sim0 + (time.monotonic() - self._wall0) * self.speed
+
+    def _sync(self) -> None:
+        if not self.lockstep:
+            dt = self.sim_time() - self.emulator.time_s
+            if dt > 0:
+                self.emulator.advance(dt)
+
+    # ---------------------------------------------------------------- events
+    def _event(self, text: str) -> None:
+        log.info("%s", text)
+        if self.on_event is not None:
+            try:
+                self.on_event(text)
+            except Exception:  # a listener must not kill the server
+                log.exception("emulator event listener failed")
+
+    def _tap(self, direction: str, data: bytes) -> None:
+        if not self.taps:
+            return
+        now = time.monotonic()
+        for tap in list(self.taps):
+            try:
+                tap(direction, now, data)
+            except Exception:  # a tap must not kill the server
+                log.exception("emulator tap failed")
+
+    def _line_backlog_s(self) -> float:
+        """Seconds of paced output still ahead of the line (0 when idle or unpaced)."""
+        if not self.pace:
+            return 0.0
+        byte_s = 10.0 / self.emulator.baud
+        now = time.monotonic()
+        busy = max(0.0, self.line_free_at - now)
+        for p in self.queue:
+            if p.start is not None:
+                busy = max(busy, p.start + len(p.data) * byte_s - now)
+            else:
+                busy += len(p.data) * byte_s
+        return busy
+
+    def _baud_ok(self) -> bool:
+        if not self.check_baud or self.link is None:
+            return True
+        client = self.link.client_baud()
+        return client is None or client == self.emulator.baud
+
+    def _enqueue(self, out: Output) -> None:
+        now = time.monotonic()
+        due = now
+        for delay, chunk in out:
+            due += delay
+            if chunk:
+                self.queue.append(_Pending(due, chunk))
+        queued = sum(len(p.data) - p.pos for p in self.queue)
+        while queued > _MAX_QUEUE_BYTES and self.queue:
+            dropped = self.queue.popleft()
+            queued -= len(dropped.data) - dropped.pos
+            self.emulator.counters.tx_dropped_bytes += len(dropped.data) - dropped.pos
+
+    def _flush(self) -> float | None:
+        """Write every byte that is due; return the wall time of the next one, or None."""
+        link = self.link
+        if link is None:
+            self.queue.clear()
+            return None
+        now = time.monotonic()
+        byte_s = 10.0 / self.emulator.baud if self.pace else 0.0
+        while self.queue:
+            head = self.queue[0]
+            if head.due > now:
+                return head.due
+            if head.start is None:
+                head.start = max(head.due, self.line_free_at) if byte_s else now
+                if not self._baud_ok():
+                    # Wrong rate on the line: the client gets no usable bytes.
+                    self.emulator.counters.baud_mismatch_bytes += len(head.data)
+                    self.queue.popleft()
+                    continue
+            end = len(head.data)
+            if byte_s:
+                end = min(end, int((now - head.start) / byte_s) + 1)
+                if end <= head.pos:
+                    return head.start + head.pos * byte_s
+            n = link.write(head.data[head.pos:end])
+            if n:
+                self._tap("tx", head.data[head.pos:head.pos + n])
+            if n == 0:
+                # Buffer full (nobody reading): the bytes are lost, as on a serial line.
+                self.emulator.counters.tx_dropped_bytes += len(head.data) - head.pos
+                self.queue.popleft()
+                continue
+            head.pos += n
+            if head.pos < len(head.data):
+                if byte_s:
+                    return head.start + head.pos * byte_s
+                return now  # partial write: retry at once
+            if byte_s:
+                self.line_free_at = head.start + len(head.data) * byte_s
+            self.queue.popleft()
+        return None
+
+    def _read_link(self) -> None:
+        link = self.link
+        if link is None:
+            return
+        data = link.read()
+        if data is None:
+            self._drop_client("client left")
+            return
+        if not data:
+            return
+        self._tap("rx", data)
+        if not self._baud_ok():
+            self.emulator.counters.baud_mismatch_bytes += len(data)
+            return
+        self._sync()
+        self._enqueue(self.emulator.feed_out(data))
+
+    def _accept(self) -> None:
+        assert self.listener is not None
+        try:
+            sock, addr = self.listener.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        if self.link is not None:
+            log.warning("refusing a second client from %s:%d (one at a time)", *addr[:2])
+            sock.close()
+            return
+        sock.setblocking(False)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.link = _Link(sock.fileno(), sock=sock)
+        self._event(f"client connected from {addr[0]}:{addr[1]}")
+
+    def _drop_client(self, reason: str) -> None:
+        link = self.link
+        if link is None or link.sock is None:
+            return
+        # Session first, socket second: once the client sees EOF the robot is waiting.
+        self.emulator.end_session(reason)
+        self.link = None
+        self.queue.clear()
+        with contextlib.suppress(OSError):
+            link.sock.close()
+        self._event(f"client disconnected ({reason})")
+
+    def _check_cut(self) -> None:
+        """TCP: a cut link closes the connection (the next client starts a new session)."""
+        if self.listener is not None and not self.emulator.link_up:
+            if self.link is not None:
+                self._drop_client("link cut by fault")
+            else:
+                self.emulator.end_session("link cut with no client")
+
+    def _wait(self, deadline: float | None) -> None:
+        """Block until input, the next due byte, ``deadline`` or close; handle what came."""
+        next_out = self._flush()
+        now = time.monotonic()
+        times = [t for t in (deadline, next_out) if t is not None]
+        timeout = max(0.0, min(times) - now) if times else None
+        rlist = [self._wake_r]
+        if self.link is not None:
+            rlist.append(self.link.fd)
+        if self.listener is not None:
+            rlist.append(self.listener.fileno())
+        try:
+            ready, _, _ = select.select(rlist, [], [], timeout)
+        except InterruptedError:
+            return
+        if self._wake_r in ready:
+            with contextlib.suppress(OSError):
+                os.read(self._wake_r, 64)
+        if self.listener is not None and self.listener.fileno() in ready:
+            self._accept()
+        if self.link is not None and self.link.fd in ready:
+            self._read_link()
+        self._check_cut()
+        self._flush()
+
+    # ---------------------------------------------------------------- loops
+    def _main(self) -> None:
+        try:
+            if self.lockstep:
+                self._loop_lockstep()
+            else:
+                self._loop_real()
+        except BaseException as exc:  # keep the error for close(); never die silently
+            self.error = exc
+            log.exception("emulator serve loop failed")
+
+    def _loop_real(self) -> None:
+        em = self.emulator
+        period = em.cycle_s / self.speed
+        next_tick: float | None = None
+        while not self.stop.is_set():
+            self._wait(next_tick)
+            if self.stop.is_set():
+                break
+            now = time.monotonic()
+            if not em.is_open:
+                next_tick = None
+                continue
+            if next_tick is None:
+                next_tick = now + period
+                continue
+            if now >= next_tick:
+                self._sync()
+                out = em.tick_out()
+                if out and self._line_backlog_s() > period:
+                    # The line is still busy with earlier cycles (too slow a baud rate for
+                    # this much data): this cycle is skipped rather than queued behind.
+                    em.counters.line_busy_cycles += 1
+                else:
+                    self._enqueue(out)
+                self._check_cut()
+                next_tick += period
+                if now >= next_tick:
+                    missed = int((now - next_tick) / period) + 1
+                    em.counters.tick_overruns += missed
+                    next_tick += missed * period
+
+    def _loop_lockstep(self) -> None:
+        em = self.emulator
+        while not self.stop.is_set():
+            if not em.is_open:
+                self._wait(None)
+                continue
+            if not em.link_up:
+                end = time.monotonic() + em.cycle_s
+                while not self.stop.is_set() and time.monotonic() < end:
+                    self._wait(end)
+                em.tick_out()  # counted as lost; keeps the fault generators in step
+                em.advance(em.cycle_s)
+                continue
+            em.take_cycle_end()
+            out = em.tick_out()
+            self._check_cut()
+            if out:
+                self._enqueue(out)
+                deadline = time.monotonic() + self.lockstep_timeout_s + sum(d for d, _ in out)
+                ended = False
+                while not self.stop.is_set() and em.is_open:
+                    self._wait(deadline)
+                    ended = em.take_cycle_end() or ended
+                    if (ended and not self.queue) or time.monotonic() >= deadline:
+                        break
+            else:
+                self._wait(time.monotonic())  # poll input, never block
+            if em.is_open:
+                em.advance(em.cycle_s)
+
+    # ---------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        self.thread.start()
+
+    def close(self) -> None:
+        self.stop.set()
+        with contextlib.suppress(OSError):
+            os.write(self._wake_w, b"x")
+        if self.thread.is_alive() and threading.current_thread() is not self.thread:
+            self.thread.join(timeout=5.0)
+        if self.link is not None and self.link.sock is not None:
+            with contextlib.suppress(OSError):
+                self.link.sock.close()
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+class EmulatorHandle:
+    """A running emulator: where to connect, its clock, and ``close()`` (idempotent).
+
+    Attributes:
+        emulator: the :class:`Emulator` (inspection, runtime fault controls).
+        path: the pty slave path (pty servers), else None.
+        address: ``(host, port)`` actually bound (TCP servers), else None.
+        url: what :func:`p3dx.connect` takes (the path, or ``socket://host:port``).
+    """
+
+    def __init__(self, runner: _Runner, *, path: str | None = None,
+                 address: tuple[str, int] | None = None,
+                 fds: tuple[int, ...] = (), listener: socket.socket | None = None) -> None:
+        self._runner = runner
+        self.emulator = runner.emulator
+        self.path = path
+        self.address = address
+        self.url = path if path is not None else f"socket://{address[0]}:{address[1]}"  # type: ignore[index]
+        self._fds = fds
+        self._listener = listener
+        self._closed = False
+        self._lock = threading.Lock()
+
+    @property
+    def lockstep(self) -> bool:
+        """Whether this server runs the lockstep clock."""
+        return self._runner.lockstep
+
+    @property
+    def error(self) -> BaseException | None:
+        """The exception that stopped the serve loop, if any."""
+        return self._runner.error
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` has run."""
+        return self._closed
+
+    def sim_time(self) -> float:
+        """Seconds of emulated time (the lockstep clock, or scaled wall time)."""
+        return self._runner.sim_time()
+
+    def on_event(self, callback: Callable[[str], None] | None) -> None:
+        """Call ``callback(text)`` on connects and disconnects (from the serve thread)."""
+        self._runner.on_event = callback
+
+    def add_tap(self, tap: Tap) -> None:
+        """Call ``tap(direction, t_monotonic, data)`` for every chunk written ("tx") or
+        read ("rx") on the link, from the serve thread (keep it quick)."""
+        self._runner.taps.append(tap)
+
+    def close(self) -> None:
+        """Stop the loop, join its thread and close the pty or sockets. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._runner.close()
+        if self._listener is not None:
+            with contextlib.suppress(OSError):
+                self._listener.close()
+        for fd in self._fds:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        log.info("emulator stopped (%s)", self.url)
+
+    def __enter__(self) -> EmulatorHandle:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"<EmulatorHandle {self.url} {'closed' if self._closed else 'running'}>"
+
+
+def serve_pty(
+    emulator: Emulator | None = None,
+    *,
+    clock: ClockSpec = "real",
+    pace: bool | None = None,
+    check_baud: bool = True,
+    lockstep_timeout_s: float = 1.0,
+) -> EmulatorHandle:
+    """Serve ``emulator`` (default: a fresh :class:`Emulator`) on a new pty.
+
+    The slave is in raw mode at the robot's rate; its path (``handle.path``, e.g.
+    ``/dev/pts/7``) is what a client opens. ``pace`` (default: on for ``clock="real"``)
+    paces output at the link rate; ``check_baud`` loses bytes while the client's termios
+    speed differs from the robot's HOSTBAUD rate.
+
+    Raises:
+        ConfigError: a bad clock or timeout.
+        TransportError: no pty could be made.
+    """
+    lockstep, speed = _parse_clock(clock)
+    _check_timeout(lockstep_timeout_s)
+    em = emulator if emulator is not None else Emulator()
+    try:
+        master, slave = os.openpty()
+    except OSError as exc:
+        raise TransportError(f"cannot create a pty: {exc.strerror}") from exc
+    try:
+        tty.setraw(slave)
+        attrs = termios.tcgetattr(slave)
+        attrs[4] = attrs[5] = _BAUD_TO_TERMIOS[em.baud]
+        termios.tcsetattr(slave, termios.TCSANOW, attrs)
+        os.set_blocking(master, False)
+        path = os.ttyname(slave)
+    except (OSError, termios.error) as exc:
+        os.close(master)
+        os.close(slave)
+        raise TransportError(f"cannot set up the pty: {exc}") from exc
+    runner = _Runner(em, kind="pty", lockstep=lockstep, speed=speed,
+                     lockstep_timeout_s=lockstep_timeout_s,
+                     pace=(not lockstep and speed == 1.0) if pace is None else pace,
+                     check_baud=check_baud, link=_Link(master, slave_fd=slave))
+    handle = EmulatorHandle(runner, path=path, fds=(master, slave))
+    runner.start()
+    log.info("emulator on pty %s (%s clock)", path, "lockstep" if lockstep else f"{speed:g}x")
+    return handle
+
+
+def serve_tcp(
+    host: str = "127.0.0.1",
+    port: int = 8101,
+    *,
+    emulator: Emulator | None = None,
+    clock: ClockSpec = "real",
+    lockstep_timeout_s: float = 1.0,
+) -> EmulatorHandle:
+    """Serve ``emulator`` on TCP ``host:port`` (MobileSim's 8101; ``port=0`` picks one).
+
+    One client at a time: a second connection is closed at once; when the client leaves
+    its session ends (as CLOSE) and the server waits for the next one.
+
+    Raises:
+        ConfigError: a bad clock, timeout or port number.
+        TransportError: the address cannot be bound (in use, bad host).
+    """
+    lockstep, speed = _parse_clock(clock)
+    _check_timeout(lockstep_timeout_s)
+    if not isinstance(port, int) or not 0 <= port <= 65535:
+        raise ConfigError(f"TCP port must be 0-65535, got {port!r}")
+    em = emulator if emulator is not None else Emulator()
+    try:
+        listener = socket.create_server((host, port), reuse_port=False, backlog=4)
+    except OSError as exc:
+        raise TransportError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
+    listener.setblocking(False)
+    bound = listener.getsockname()
+    address = (str(bound[0]), int(bound[1]))
+    runner = _Runner(em, kind="tcp", lockstep=lockstep, speed=speed,
+                     lockstep_timeout_s=lockstep_timeout_s, pace=False, check_baud=False,
+                     listener=listener)
+    handle = EmulatorHandle(runner, address=address, listener=listener)
+    runner.start()
+    log.info("emulator on tcp %s:%d (%s clock)", *address,
+             "lockstep" if lockstep else f"{speed:g}x")
+    return handle
+
+
+def _check_timeout(value: float) -> None:
+    if not (isinstance(value, int | float) and math.isfinite(value) and 0 < value <= 60):
+        raise ConfigError(f"lockstep timeout must be in (0, 60] s, got {value!r}")
+
+
+__all__ = ["ClockSpec", "EmulatorHandle", "Tap", "serve_pty", "serve_tcp"]

@@ -1,0 +1,695 @@
+"""The SI-unit robot facade: ``p3dx.connect(url) -> Robot`` (robot layer, above the client).
+
+Everything here is metres, radians, seconds and volts; the wire units of
+:mod:`p3dx.protocol` are converted once, with :class:`~p3dx.params.RobotParams`, in the
+reader thread's SIP hook, so odometry is unwrapped from every SIP in order even when the
+caller skips some. :class:`Robot` fits ``controller.loop.RobotPort`` (``wait_sip``,
+``set_velocity``, ``stop``).
+
+Safety: motors start disabled on every connection (docs §2.1); :meth:`Robot.enable_motors`
+confirms FLAGS bit 0 or raises saying why not. Motion is never resent while the motors are
+off or the e-stop is pressed (:meth:`Robot.set_velocity` raises instead, after one zero
+command), and :meth:`Robot.close` always commands VEL 0 / RVEL 0 before CLOSE.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from p3dx.client import (
+    FALLBACK_BAUDS,
+    ArcosClient,
+    ClientStats,
+    Clock,
+    ConnectSettings,
+    SipEvent,
+    Tap,
+    describe_flags,
+)
+from p3dx.errors import (
+    ConnectError,
+    EStopError,
+    MotorsDisabledError,
+    NotConnectedError,
+    ProtocolError,
+)
+from p3dx.params import RobotParams, params_for, wrap_angle
+from p3dx.protocol import (
+    FRONT_BUMPERS_MASK,
+    REAR_BUMPERS_MASK,
+    STALL_LEFT,
+    STALL_RIGHT,
+    Command,
+    ConfigPacket,
+    Flags,
+    Identity,
+    MotorSIP,
+    encode_command,
+)
+from p3dx.recording import CaptureWriter
+from p3dx.transport import open_transport
+
+log = logging.getLogger(__name__)
+
+NO_ECHO_MM = 5000
+"""Sonar range (mm) at or beyond which a reading means "no echo" (soar's convention)."""
+
+
+@dataclass(frozen=True, slots=True)
+class RobotState:
+    """One SIP in SI units.
+
+    Pose: ``x_m``, ``y_m`` (m) and ``theta_rad`` (normalised to (-pi, pi]) of the wheel-axle
+    centre in the robot's odometry frame, unwrapped across XPOS/YPOS/THPOS roll-over;
+    ``theta_cont_rad`` is the same heading without normalisation (turns accumulate).
+    Speeds: ``v_m_s`` and ``omega_rad_s`` (ROTVEL when the SIP carries it, else from the
+    wheels), ``left_m_s`` / ``right_m_s``. ``battery_v`` is the actual voltage (BATTERYX10
+    when present, else BATTERY). ``sonar_m`` holds the latest range per disc in m (``None``:
+    never read or no echo); ``sonar_new`` the discs this SIP updated. ``t_s`` is the
+    receive time by the injected clock, ``rx_mono_s`` by ``time.monotonic``; ``sip_seq``
+    counts SIPs of this session (gaps = SIPs the caller skipped, not lost SIPs).
+    Optional SIP fields are ``None`` when the firmware does not send them.
+    """
+
+    t_s: float
+    x_m: float
+    y_m: float
+    theta_rad: float
+    v_m_s: float
+    omega_rad_s: float
+    left_m_s: float
+    right_m_s: float
+    battery_v: float
+    motors_enabled: bool
+    estop: bool
+    stall_left: bool
+    stall_right: bool
+    moving: bool
+    sonar_m: tuple[float | None, ...]
+    sip_seq: int
+    theta_cont_rad: float = 0.0
+    rx_mono_s: float = 0.0
+    flags: int = 0
+    estall: bool = False
+    sonar_enabled: bool = False
+    sonar_new: tuple[int, ...] = ()
+    front_bumpers: int = 0
+    """Bits of the front bumper ring (switch 0 = bit 0)."""
+    rear_bumpers: int = 0
+    """Bits of the rear bumper ring (switch 0 = bit 0)."""
+    control_rad: float = 0.0
+    """Heading servo set-point relative to the current heading, (-pi, pi] (ARIA)."""
+    compass_rad: float | None = None
+    battery_12v_v: float = 0.0
+    """The BATTERY field as sent (scaled to a 12 V battery on other packs)."""
+    grip_state: int | None = None
+    analog_v: float | None = None
+    digin: int | None = None
+    digout: int | None = None
+    charge_state: int | None = None
+    fault_flags: int | None = None
+    lat_v_m_s: float | None = None
+    temperature_c: int | None = None
+    state_of_charge_pct: int | None = None
+
+
+@dataclass(slots=True)
+class RobotStats(ClientStats):
+    """Client counters plus the facade's: saturations and refused motion commands."""
+
+    trans_saturations: int = 0
+    rot_saturations: int = 0
+    saturations: int = 0
+    motion_refused: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        """Plain dict (for summary.json)."""
+        return dataclasses.asdict(self)
+
+
+class Odometry:
+    """Pure SIP-position tracker: absolute raw XPOS/YPOS/THPOS -> continuous pose (m, rad).
+
+    The first SIP sets the pose (XPOS/YPOS read as signed ``odometry_wrap_bits``-bit
+    values, 15 by default, which reads 15- and 16-bit firmware alike within ±16 m);
+    later SIPs add the change from the previous one, unwrapped modulo 2**bits (ARIA's 15-bit
+    mask and ±4096 rule, extended to half the range), and heading changes the short way
+    round (4096 units per turn).
+    """
+
+    __slots__ = ("_bits", "_p", "_prev", "theta_cont_rad", "x_m", "y_m")
+
+    def __init__(self, params: RobotParams) -> None:
+        self._p = params
+        self._bits = params.odometry_wrap_bits
+        self._prev: tuple[int, int, int] | None = None
+        self.x_m = 0.0
+        self.y_m = 0.0
+        self.theta_cont_rad = 0.0
+
+    def _signed(self, raw: int) -> int:
+        mod = 1 << self._bits
+        v = raw & (mod - 1)
+        return v - mod if v >= mod >> 1 else v
+
+    def update(self, xpos_raw: int, ypos_raw: int, thpos_raw: int) -> tuple[float, float, float]:
+        """Feed one SIP's raw positions; returns ``(x_m, y_m, theta_cont_rad)``."""
+        p = self._p
+        prev = self._prev
+        if prev is None:
+            k = p.dist_conv_mm_per_unit / 1000.0
+            self.x_m = self._signed(xpos_raw) * k
+            self.y_m = self._signed(ypos_raw) * k
+            self.theta_cont_rad = p.heading_rad(thpos_raw)
+        else:
+            self.x_m += p.pos_delta_m(prev[0], xpos_raw)
+            self.y_m += p.pos_delta_m(prev[1], ypos_raw)
+            self.theta_cont_rad += p.heading_delta_rad(prev[2], thpos_raw)
+        self._prev = (xpos_raw, ypos_raw, thpos_raw)
+        return self.x_m, self.y_m, self.theta_cont_rad
+
+
+def _limit(*candidates: float | int | None) -> float:
+    """The smallest positive candidate (0 / None mean "not given")."""
+    vals = [float(c) for c in candidates if c is not None and c > 0]
+    return min(vals) if vals else math.inf
+
+
+class Robot:
+    """A connected Pioneer in SI units (use :func:`connect` to make one).
+
+    Args:
+        client: an :class:`ArcosClient`, connected or not yet (``connect`` sets it up
+            before the handshake so every SIP is converted).
+        params: robot parameters; default from the SYNC2 subclass (``params_for``).
+        max_v_m_s, max_omega_rad_s: user limits applied on top of the robot's CONFIG limits.
+    """
+
+    def __init__(
+        self,
+        client: ArcosClient,
+        *,
+        params: RobotParams | None = None,
+        max_v_m_s: float | None = None,
+        max_omega_rad_s: float | None = None,
+    ) -> None:
+        for name, v in (("max_v_m_s", max_v_m_s), ("max_omega_rad_s", max_omega_rad_s)):
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number, got {v!r}")
+        self._client = client
+        self._params = params
+        self._odo: Odometry | None = None
+        self._sonar: list[float | None] = []
+        self._last_returned = 0
+        self._zero_sent_while_off = False
+        self._max_v = max_v_m_s
+        self._max_w = max_omega_rad_s
+        self._trans_sat = 0
+        self._rot_sat = 0
+        self._refused = 0
+        self._captures: list[CaptureWriter] = []
+        self._limits_cache: tuple[ConfigPacket | None, float, float] | None = None
+        client.set_sip_hook(self._convert)
+
+    # --- identity and limits ---------------------------------------------------------
+    @property
+    def client(self) -> ArcosClient:
+        """The wire-level session (taps, listeners, raw commands)."""
+        return self._client
+
+    @property
+    def identity(self) -> Identity | None:
+        """The SYNC2 reply: name, robot class, subclass."""
+        return self._client.identity
+
+    @property
+    def config(self) -> ConfigPacket | None:
+        """The decoded CONFIG packet, or None when the robot sent none."""
+        return self._client.config
+
+    @property
+    def params(self) -> RobotParams:
+        """The parameters in effect (from the subclass unless given)."""
+        if self._params is None:
+            ident = self._client.identity
+            sub = ident.subclass if ident is not None else "p3dx-sh"
+            self._params = params_for(sub)
+        return self._params
+
+    @property
+    def baud(self) -> int:
+        """The current line rate in bit/s."""
+        return self._client.baud
+
+    @property
+    def url(self) -> str:
+        """The port URL."""
+        return self._client.url
+
+    def _limits(self) -> tuple[float, float]:
+        """(max_v_m_s, max_omega_rad_s), cached per CONFIG packet (hot path)."""
+        cfg = self._client.config
+        cached = self._limits_cache
+        if cached is None or cached[0] is not cfg:
+            cached = (cfg, self._compute_max_v(), self._compute_max_w())
+            self._limits_cache = cached
+        return cached[1], cached[2]
+
+    @property
+    def max_v_m_s(self) -> float:
+        """Translational limit used by :meth:`set_velocity`, m/s (CONFIG, params, user)."""
+        return self._limits()[0]
+
+    @property
+    def max_omega_rad_s(self) -> float:
+        """Rotational limit used by :meth:`set_velocity`, rad/s (whole deg/s on the wire)."""
+        return self._limits()[1]
+
+    def _compute_max_v(self) -> float:
+        p = self.params
+        cfg = self._client.config
+        robot = _limit(
+            cfg.trans_vel_max_mm_s if cfg else None,
+            cfg.trans_vel_top_mm_s if cfg else None,
+            p.trans_vel_max_mm_s,
+        )
+        if math.isinf(robot):
+            robot = p.max_velocity_mm_s
+        return _limit(robot / 1000.0, self._max_v)
+
+    def _compute_max_w(self) -> float:
+        p = self.params
+        cfg = self._client.config
+        robot = _limit(
+            cfg.rot_vel_max_deg_s if cfg else None,
+            cfg.rot_vel_top_deg_s if cfg else None,
+            p.rot_vel_max_deg_s,
+        )
+        if math.isinf(robot):
+            robot = p.max_rot_velocity_deg_s
+        return _limit(math.radians(robot), self._max_w)
+
+    @property
+    def stats(self) -> RobotStats:
+        """Counters: SIPs received and lost (estimate), bad checksums, bytes skipped,
+        keep-alives, saturations, refused motion commands."""
+        c = self._client.stats
+        fields = {f.name: getattr(c, f.name) for f in dataclasses.fields(ClientStats)}
+        return RobotStats(
+            **fields,
+            trans_saturations=self._trans_sat,
+            rot_saturations=self._rot_sat,
+            saturations=self._trans_sat + self._rot_sat,
+            motion_refused=self._refused,
+        )
+
+    @property
+    def state(self) -> RobotState | None:
+        """The latest state (without waiting), or None before the first SIP."""
+        ev = self._client.latest_sip
+        return ev.extra if ev is not None and isinstance(ev.extra, RobotState) else None
+
+    # --- SIP conversion (reader thread) -------------------------------------------------
+    def _convert(self, ev: SipEvent) -> RobotState:
+        p = self.params
+        sip: MotorSIP = ev.sip
+        if self._odo is None:
+            self._odo = Odometry(p)
+            self._sonar = [None] * p.sonar_num
+        x, y, th = self._odo.update(sip.xpos_raw, sip.ypos_raw, sip.thpos_raw)
+        new = []
+        for disc, rng in sip.sonar:
+            if 0 <= disc < len(self._sonar):
+                self._sonar[disc] = None if rng >= NO_ECHO_MM else p.range_m(rng)
+                new.append(disc)
+        left = p.wheel_m_s(sip.left_vel_mm_s)
+        right = p.wheel_m_s(sip.right_vel_mm_s)
+        v, omega = p.wheels_to_unicycle(sip.left_vel_mm_s, sip.right_vel_mm_s)
+        if sip.rotvel_decideg_s is not None:
+            omega = p.rotvel_rad_s(sip.rotvel_decideg_s)
+        batt = sip.battery_x10_decivolts
+        flags = sip.flags
+        sb = sip.stall_bumpers
+        return RobotState(
+            t_s=ev.t_s,
+            x_m=x,
+            y_m=y,
+            theta_rad=wrap_angle(th),
+            v_m_s=v,
+            omega_rad_s=omega,
+            left_m_s=left,
+            right_m_s=right,
+            battery_v=p.battery_v(batt if batt else sip.battery_decivolts),
+            motors_enabled=bool(flags & Flags.MOTORS_ENABLED),
+            estop=bool(flags & Flags.ESTOP),
+            stall_left=bool(sb & STALL_LEFT),
+            stall_right=bool(sb & STALL_RIGHT),
+            moving=sip.moving,
+            sonar_m=tuple(self._sonar),
+            sip_seq=ev.seq,
+            theta_cont_rad=th,
+            rx_mono_s=ev.rx_mono,
+            flags=flags,
+            estall=bool(flags & Flags.ESTALL),
+            sonar_enabled=bool(flags & Flags.SONARS),
+            sonar_new=tuple(new),
+            front_bumpers=(sb & FRONT_BUMPERS_MASK) >> 9,
+            rear_bumpers=(sb & REAR_BUMPERS_MASK) >> 1,
+            control_rad=wrap_angle((sip.control_raw - sip.thpos_raw) * p.angle_conv_rad_per_unit),
+            compass_rad=(
+                None if sip.compass_raw in (0, 255) else math.radians(2.0 * sip.compass_raw)
+            ),
+            battery_12v_v=p.battery_v(sip.battery_decivolts),
+            grip_state=sip.grip_state,
+            analog_v=None if sip.analog is None else sip.analog * 5.0 / 255.0,
+            digin=sip.digin,
+            digout=sip.digout,
+            charge_state=sip.charge_state,
+            fault_flags=sip.fault_flags,
+            lat_v_m_s=None if sip.latvel_mm_s is None else sip.latvel_mm_s / 1000.0,
+            temperature_c=sip.temperature_c,
+            state_of_charge_pct=sip.state_of_charge,
+        )
+
+    def _state_of(self, ev: SipEvent) -> RobotState:
+        st = ev.extra
+        if not isinstance(st, RobotState):
+            raise ProtocolError(f"SIP {ev.seq} could not be converted (see the log)")
+        return st
+
+    # --- reading ------------------------------------------------------------------------
+    def wait_sip(self, timeout_s: float = 0.5) -> RobotState:
+        """The next SIP not yet returned (the newest, if several arrived), in SI units.
+
+        Waits up to ``timeout_s`` real seconds.
+
+        Raises:
+            LinkLostError: no SIP in time, or the link is gone (a TimeoutError).
+            NotConnectedError: the robot was closed.
+        """
+        ev = self._client.wait_sip(timeout_s, after=self._last_returned)
+        self._last_returned = ev.seq
+        return self._state_of(ev)
+
+    # --- motors -------------------------------------------------------------------------
+    def enable_motors(self, *, tries: int = 3, sips_per_try: int = 5) -> RobotState:
+        """Send ENABLE 1 and confirm FLAGS bit 0 in a later SIP; returns that state.
+
+        Each SIP while waiting is answered (ENABLE 1 with VEL 0 / RVEL 0, or PULSE), which
+        keeps a lockstep emulator moving and is harmless on a robot; ENABLE 1 is resent every
+        ``sips_per_try`` SIPs. The confirming SIP is also the next one :meth:`wait_sip`
+        returns.
+
+        Raises:
+            EStopError: the red STOP button is pressed (FLAGS bit 5).
+            MotorsDisabledError: the motors stayed off (names battery and stall state).
+            LinkLostError: no SIPs.
+        """
+        client = self._client
+        latest = client.latest_sip
+        seq = latest.seq if latest is not None else 0
+        vel0 = encode_command(Command.VEL, 0)
+        rvel0 = encode_command(Command.RVEL, 0)
+        enable = encode_command(Command.ENABLE, 1)
+        pulse = encode_command(Command.PULSE)
+        last: RobotState | None = None
+        for attempt in range(max(1, tries)):
+            # Zero set-points with it (firmware resumes old ones when motors come back);
+            # RVEL last: exactly one cycle end per SIP keeps a lockstep run deterministic.
+            client.send_raw(vel0, enable, rvel0)
+            for k in range(max(1, sips_per_try)):
+                if k:
+                    client.send_raw(pulse)
+                ev = client.wait_sip(1.0, after=seq)
+                seq = ev.seq
+                last = self._state_of(ev)
+                if last.estop:
+                    raise EStopError(
+                        f"{self.url}: the e-stop (red STOP button) is pressed (FLAGS bit 5): "
+                        "release it, then call enable_motors() again"
+                    )
+                if last.motors_enabled:
+                    self._zero_sent_while_off = False
+                    log.info("%s: motors enabled (attempt %d)", self.url, attempt + 1)
+                    return last
+        raise MotorsDisabledError(self._why_off(last, f"after {tries} ENABLE 1 commands"))
+
+    def _why_off(self, st: RobotState | None, when: str) -> str:
+        causes = ["the MOTORS button / motor power switch"]
+        if st is not None:
+            if st.stall_left or st.stall_right:
+                wheels = " and ".join(
+                    w for w, on in (("left", st.stall_left), ("right", st.stall_right)) if on
+                )
+                causes.append(f"a stalled {wheels} wheel")
+            if st.estall:
+                causes.append("E_STALL engaged")
+            low = ""
+            cfg = self._client.config
+            if (
+                cfg is not None
+                and cfg.low_battery_decivolts
+                and st.battery_v * 10 <= cfg.low_battery_decivolts
+            ):
+                low = " (below the robot's LowBattery alarm)"
+            causes.append(f"the battery ({st.battery_v:.1f} V{low}; firmware cuts out near 11 V)")
+            flags = describe_flags(st.flags)
+        else:
+            flags = "no SIP"
+        return (
+            f"{self.url}: motors stayed off {when} (FLAGS bit 0 is 0; {flags}): check "
+            + ", ".join(causes)
+        )
+
+    def disable_motors(self) -> None:
+        """VEL 0, RVEL 0, ENABLE 0. Raises LinkLostError / NotConnectedError."""
+        self._client.send_raw(
+            encode_command(Command.VEL, 0),
+            encode_command(Command.RVEL, 0),
+            encode_command(Command.ENABLE, 0),
+        )
+
+    def set_sonar(self, on: bool) -> None:
+        """SONAR 1 / SONAR 0 (all arrays). Raises LinkLostError / NotConnectedError."""
+        self._client.send(Command.SONAR, 1 if on else 0)
+
+    # --- motion ---------------------------------------------------------------------------
+    def set_velocity(self, v_m_s: float, omega_rad_s: float) -> tuple[float, float]:
+        """Command translational ``v_m_s`` (m/s) and rotational ``omega_rad_s`` (rad/s).
+
+        Clamped to the CONFIG limits (TransVelMax, RotVelMax) and the user limits, then
+        quantised as the wire carries them (VEL whole mm/s, RVEL whole deg/s); VEL then
+        RVEL go out back to back in one write. Saturations are counted in :attr:`stats`.
+
+        Returns:
+            ``(v, omega)`` actually sent, in m/s and rad/s.
+
+        Raises:
+            ValueError: a non-finite speed.
+            EStopError / MotorsDisabledError: the latest SIP says the e-stop is pressed or
+                the motors are off; the motion is NOT sent (one VEL 0 / RVEL 0 is sent the
+                first time, so the robot does not resume it later). Zero speeds are
+                always sent.
+            LinkLostError, NotConnectedError: no session.
+        """
+        if not (math.isfinite(v_m_s) and math.isfinite(omega_rad_s)):
+            raise ValueError(f"speeds must be finite, got v={v_m_s!r}, omega={omega_rad_s!r}")
+        p = self.params
+        vmax, wmax = self._limits()
+        v = v_m_s
+        w = omega_rad_s
+        if abs(v) > vmax:
+            self._trans_sat += 1
+            v = math.copysign(vmax, v)
+        if abs(w) > wmax:
+            self._rot_sat += 1
+            w = math.copysign(wmax, w)
+        vel = p.vel_arg(v)
+        if abs(vel) > vmax * 1000.0:
+            vel = int(math.copysign(math.floor(vmax * 1000.0), vel))
+        rvel = p.rvel_arg(w)
+        wmax_deg = math.degrees(wmax)
+        if abs(rvel) > wmax_deg + 1e-9:
+            rvel = int(math.copysign(math.floor(wmax_deg + 1e-9), rvel))
+        st = self.state
+        if (vel or rvel) and st is not None and (st.estop or not st.motors_enabled):
+            self._refuse_motion(st)
+        self._client.send_raw(encode_command(Command.VEL, vel), encode_command(Command.RVEL, rvel))
+        return vel / 1000.0, math.radians(rvel)
+
+    def _refuse_motion(self, st: RobotState) -> None:
+        self._refused += 1
+        if not self._zero_sent_while_off:
+            self._zero_sent_while_off = True
+            self._client.send_raw(encode_command(Command.VEL, 0), encode_command(Command.RVEL, 0))
+        if st.estop:
+            raise EStopError(
+                f"{self.url}: e-stop pressed (FLAGS bit 5): motion not sent; release the red "
+                "STOP button and call enable_motors()"
+            )
+        raise MotorsDisabledError(
+            self._why_off(st, "(motion not sent; call enable_motors() first)")
+        )
+
+    def stop(self) -> None:
+        """VEL 0 then RVEL 0 (motors stay enabled). Raises LinkLostError / NotConnectedError."""
+        self._client.send_raw(encode_command(Command.VEL, 0), encode_command(Command.RVEL, 0))
+
+    # --- taps and captures ----------------------------------------------------------------
+    def add_tap(self, tap: Tap) -> Callable[[], None]:
+        """Call ``tap(direction, t_s, raw, packet)`` on every packet; returns a remover."""
+        return self._client.add_tap(tap)
+
+    def record(
+        self, target: str | Path | IO[str], *, settings: dict[str, object] | None = None
+    ) -> CaptureWriter:
+        """Start a JSON Lines capture of every packet from now on (closed by :meth:`close`)."""
+        meta: dict[str, object] = {"url": self.url, "baud": self.baud}
+        if self.identity is not None:
+            meta["identity"] = dataclasses.asdict(self.identity)
+        meta.update(settings or {})
+        writer = CaptureWriter(target, settings=meta)
+        self._client.add_tap(writer)
+        self._captures.append(writer)
+        return writer
+
+    # --- lifecycle ----------------------------------------------------------------------------
+    def close(self) -> None:
+        """VEL 0, RVEL 0, (SONAR 0), CLOSE; stop the reader; close the port. Idempotent."""
+        try:
+            self._client.close()
+        finally:
+            for w in self._captures:
+                w.close()
+
+    @property
+    def closed(self) -> bool:
+        """True once closed."""
+        return self._client.closed
+
+    def __enter__(self) -> Robot:
+        if self._client.closed:
+            raise NotConnectedError(f"{self.url}: robot is closed")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        ident = self.identity
+        who = f"{ident.name} ({ident.subclass})" if ident else "?"
+        return f"<Robot {who} on {self.url} at {self.baud} baud>"
+
+
+def connect(
+    url: str,
+    *,
+    baud: int = 9600,
+    timeout: float = 10.0,
+    clock: Clock = time.monotonic,
+    fallback_bauds: tuple[int, ...] | None = FALLBACK_BAUDS,
+    switch_baud: int | None = 38400,
+    link_timeout_s: float = 2.0,
+    keepalive_s: float = 0.5,
+    step_timeout_s: float = 0.3,
+    params: RobotParams | None = None,
+    max_v_m_s: float | None = None,
+    max_omega_rad_s: float | None = None,
+    capture: str | Path | IO[str] | None = None,
+    capture_settings: dict[str, object] | None = None,
+) -> Robot:
+    """Open ``url``, handshake and return a :class:`Robot` (use it as a context manager).
+
+    Args:
+        url: ``/dev/ttyUSB0``, a pty path, ``socket://127.0.0.1:8101``, ``rfc2217://…``.
+        baud: first line rate (bit/s); on a serial line ``fallback_bauds`` follow
+            (``None`` or ``()`` = only ``baud``).
+        timeout: cap on the whole handshake, real s.
+        clock: stamps SIP receive times and capture lines (inject an emulator's
+            ``sim_time`` in lockstep); timeouts always use real time.
+        switch_baud: after CONFIG, switch to this rate with HOSTBAUD if the robot allows
+            (AutoBaud 2, serial line), as ARIA does for the P3-DX (38400); reverts to the
+            connect rate if the robot does not answer within 0.9 s; ``None`` = stay.
+        link_timeout_s: no SIP this long = link lost (robot stopped, port closed).
+        keepalive_s: PULSE after this long without sending.
+        step_timeout_s: wait per handshake step.
+        params: override the parameter table entry.
+        max_v_m_s, max_omega_rad_s: user speed limits on top of the robot's.
+        capture: a path or text stream to record every packet to (JSON Lines), from the
+            first SYNC0 on; closed with the robot.
+
+    Raises:
+        TransportError: the port cannot be opened (missing device at once, permission...).
+        ConnectionTimeout / ConnectError / HandshakeError: no ARCOS robot, named step.
+        ValueError: bad arguments.
+    """
+    settings = ConnectSettings(
+        baud=baud,
+        fallback_bauds=tuple(fallback_bauds or ()),
+        step_timeout_s=step_timeout_s,
+        total_timeout_s=timeout,
+        switch_baud=switch_baud,
+    )
+    writer: CaptureWriter | None = None
+    if capture is not None:
+        meta: dict[str, object] = {"url": url, "baud": baud}
+        meta.update(capture_settings or {})
+        writer = CaptureWriter(capture, settings=meta)
+    deadline = time.monotonic() + timeout
+    attempt = 0
+    while True:
+        attempt += 1
+        try:
+            transport = open_transport(url, baud=baud)
+        except BaseException:
+            if writer is not None:
+                writer.close()
+            raise
+        client = ArcosClient(
+            transport, clock=clock, link_timeout_s=link_timeout_s, keepalive_s=keepalive_s
+        )
+        robot = Robot(
+            client, params=params, max_v_m_s=max_v_m_s, max_omega_rad_s=max_omega_rad_s
+        )
+        if writer is not None:
+            client.add_tap(writer)
+        try:
+            client.connect(settings)
+            break
+        except ConnectError:
+            # A TCP server that drops us before the handshake ends (MobileSim-style servers
+            # take one client at a time; the previous one may not be gone yet): once more.
+            retry = (
+                attempt == 1
+                and not transport.is_serial
+                and client.link_lost is not None
+                and client.identity is None
+                and time.monotonic() + 0.3 < deadline
+            )
+            if not retry:
+                if writer is not None:
+                    writer.close()
+                raise
+            log.warning("%s closed the connection during the handshake: retrying once", url)
+            time.sleep(0.2)
+            settings = dataclasses.replace(
+                settings, total_timeout_s=max(0.1, deadline - time.monotonic())
+            )
+        except BaseException:
+            robot.close()
+            if writer is not None:
+                writer.close()
+            raise
+    if writer is not None:
+        robot._captures.append(writer)
+    return robot
+
+
+__all__ = ["NO_ECHO_MM", "Odometry", "Robot", "RobotState", "RobotStats", "connect"]

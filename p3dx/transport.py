@@ -1,0 +1,311 @@
+"""Byte pipe to a robot, picked by URL (transport layer, below :mod:`p3dx.client`).
+
+``open_transport(url)`` hands the URL to :func:`serial.serial_for_url`, so the same client
+runs on ``/dev/ttyUSB0``, an emulator's pty ``/dev/pts/N``, ``socket://127.0.0.1:8101``
+(MobileSim/emulator TCP) and ``rfc2217://host:port`` (a networked serial server). The link is
+8N1, raw, without flow control (docs/arcos-protocol.md §0).
+
+pyserial and OS errors are translated here, once, into :class:`~p3dx.errors.TransportError`
+naming the port and the OS reason (with a hint for the usual causes), so nothing above this
+layer sees a ``serial.SerialException``.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import re
+import select
+from collections.abc import Mapping
+from types import MappingProxyType
+from typing import Any, Protocol
+
+import serial
+
+from p3dx.errors import TransportError
+
+log = logging.getLogger(__name__)
+
+#: Rates a Pioneer's host port can run at (HOSTBAUD codes 0-4, docs §2.8).
+SUPPORTED_BAUDS: tuple[int, ...] = (9600, 19200, 38400, 57600, 115200)
+
+_HINTS: Mapping[int, str] = MappingProxyType({
+    errno.ENOENT: (
+        "no such device; check the cable and the port name (ls /dev/ttyUSB* /dev/ttyACM*)"
+    ),
+    errno.ENODEV: "no such device; check the cable and the port name",
+    errno.ENXIO: "no such device; check the cable and the port name",
+    errno.EACCES: (
+        "permission denied; add yourself to the dialout group "
+        "(sudo usermod -aG dialout $USER, then log in again)"
+    ),
+    errno.EPERM: "permission denied; add yourself to the dialout group",
+    errno.EBUSY: "port busy; another program has it open",
+    errno.ECONNREFUSED: "connection refused; is the emulator or robot server running?",
+    errno.EHOSTUNREACH: "host unreachable",
+    errno.ETIMEDOUT: "connection timed out",
+    errno.ENOTTY: "not a serial port",
+})
+
+
+class Transport(Protocol):
+    """What :class:`p3dx.client.ArcosClient` needs from a link (all errors TransportError)."""
+
+    @property
+    def url(self) -> str: ...
+
+    @property
+    def is_serial(self) -> bool: ...
+
+    @property
+    def baud(self) -> int: ...
+
+    def set_baud(self, baud: int) -> None: ...
+
+    def read(self, max_bytes: int, timeout_s: float) -> bytes: ...
+
+    def write(self, data: bytes) -> None: ...
+
+    def reset_input(self) -> None: ...
+
+    def close(self) -> None: ...
+
+    @property
+    def closed(self) -> bool: ...
+
+
+def _reason(exc: BaseException) -> tuple[int | None, str]:
+    """The errno and a short OS reason hidden inside a pyserial/socket exception chain."""
+    seen: BaseException | None = exc
+    code: int | None = None
+    while seen is not None:
+        err = getattr(seen, "errno", None)
+        if isinstance(err, int) and code is None:
+            code = err
+        if (
+            isinstance(seen, OSError)
+            and not isinstance(seen, serial.SerialException)
+            and seen.strerror
+        ):
+            return seen.errno, seen.strerror
+        seen = seen.__cause__ or seen.__context__
+    text = str(exc)
+    if "returned no data" in text or "socket disconnected" in text:
+        return errno.EIO, "link closed by the other end (device disconnected or emulator stopped)"
+    m = re.search(r"\((\d+), '([^']*)'\)", text)  # "Could not configure port: (25, '...')"
+    if m:
+        return int(m.group(1)), m.group(2)
+    # "could not open port /dev/x: [Errno 2] No such file or directory: '/dev/x'"
+    if "[Errno " in text:
+        tail = text.rsplit("[Errno ", 1)[1]
+        num, _, rest = tail.partition("]")
+        if num.strip().isdigit():
+            code = int(num)
+            rest = rest.strip().split(": '")[0]
+            return code, rest
+    return code, text
+
+
+def _describe(url: str, exc: BaseException, action: str) -> str:
+    code, reason = _reason(exc)
+    hint = _HINTS.get(code) if code is not None else None
+    if hint is None and "exclusively lock" in str(exc):
+        hint = "port busy; another program has it open"
+    if hint is None and ("refused" in reason.lower()):
+        hint = _HINTS[errno.ECONNREFUSED]
+    text = f"cannot {action} {url}: {reason}"
+    if hint and hint not in reason:
+        text += f" ({hint})"
+    return text
+
+
+class SerialTransport:
+    """A pyserial port (device, pty, ``socket://``, ``rfc2217://``) with our error types.
+
+    Reads never block longer than asked and return what is waiting (not a fixed count), so a
+    SIP is handed on the moment its last byte arrives. Writes time out after
+    ``write_timeout_s`` instead of hanging when the far end stops reading.
+    """
+
+    def __init__(self, port: Any, url: str, *, is_serial: bool) -> None:
+        """Wrap an *open* pyserial port; use :func:`open_transport` rather than this."""
+        self._port = port
+        self._url = url
+        self._is_serial = is_serial
+        self._closed = False
+        fileno = getattr(port, "fileno", None)
+        self._fd: int | None = None
+        if fileno is not None:
+            try:
+                self._fd = int(fileno())
+            except Exception:  # rfc2217 and others have no usable descriptor
+                self._fd = None
+        if self._fd is not None:
+            port.timeout = 0  # non-blocking reads; we wait in select()
+
+    @property
+    def url(self) -> str:
+        """The URL this transport was opened with."""
+        return self._url
+
+    @property
+    def is_serial(self) -> bool:
+        """True for a real or pseudo serial line (baud matters), False for TCP."""
+        return self._is_serial
+
+    @property
+    def baud(self) -> int:
+        """The local line rate in bit/s (meaningless but harmless on TCP)."""
+        return int(self._port.baudrate)
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` ran (or the port failed and was closed)."""
+        return self._closed
+
+    def set_baud(self, baud: int) -> None:
+        """Change the local line rate (bit/s). Raises TransportError, ValueError for bad rates."""
+        if baud not in SUPPORTED_BAUDS:
+            raise ValueError(f"baud {baud} not one of {SUPPORTED_BAUDS}")
+        self._check_open()
+        try:
+            self._port.baudrate = baud
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise TransportError(_describe(self._url, exc, f"set {baud} baud on")) from exc
+
+    def read(self, max_bytes: int, timeout_s: float) -> bytes:
+        """Up to ``max_bytes`` already waiting, else wait up to ``timeout_s`` s for some.
+
+        Returns ``b""`` on timeout. Raises TransportError when the port is closed or fails
+        (pty master gone, socket closed by the peer, USB adapter unplugged).
+        """
+        self._check_open()
+        try:
+            if self._fd is not None:
+                ready, _, _ = select.select([self._fd], [], [], max(0.0, timeout_s))
+                if not ready:
+                    return b""
+                data = self._port.read(max_bytes)
+                if not data:
+                    # readable but nothing to read: EOF on a socket/pty
+                    raise TransportError(f"{self._url}: link closed by the other end")
+                return bytes(data)
+            self._port.timeout = max(0.0, timeout_s)
+            waiting = int(self._port.in_waiting)
+            data = self._port.read(min(max_bytes, max(1, waiting)))
+            if data:
+                more = int(self._port.in_waiting)
+                if more:
+                    self._port.timeout = 0
+                    data += self._port.read(min(more, max_bytes - len(data)))
+            return bytes(data)
+        except TransportError:
+            raise
+        except (serial.SerialException, OSError, ValueError, TypeError) as exc:
+            # TypeError/ValueError: pyserial closing the fd under a select() in another thread
+            raise TransportError(_describe(self._url, exc, "read from")) from exc
+
+    def write(self, data: bytes) -> None:
+        """Write all of ``data``. Raises TransportError on failure or write timeout."""
+        self._check_open()
+        try:
+            n = self._port.write(data)
+            if n is not None and n != len(data):
+                raise TransportError(f"{self._url}: short write ({n} of {len(data)} bytes)")
+        except TransportError:
+            raise
+        except serial.SerialTimeoutException as exc:
+            raise TransportError(
+                f"cannot write to {self._url}: write timed out (the other end stopped reading)"
+            ) from exc
+        except (serial.SerialException, OSError, ValueError, TypeError) as exc:
+            raise TransportError(_describe(self._url, exc, "write to")) from exc
+
+    def reset_input(self) -> None:
+        """Drop bytes already received but not read. Raises TransportError."""
+        self._check_open()
+        try:
+            self._port.reset_input_buffer()
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise TransportError(_describe(self._url, exc, "flush")) from exc
+
+    def close(self) -> None:
+        """Close the port; idempotent, never raises."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._port.close()
+        except Exception as exc:  # closing a dead port must not mask the real error
+            log.debug("closing %s: %s", self._url, exc)
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise TransportError(f"{self._url}: port is closed")
+
+    def __enter__(self) -> SerialTransport:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else f"{self.baud} baud"
+        return f"<SerialTransport {self._url} {state}>"
+
+
+def is_serial_url(url: str) -> bool:
+    """True when ``url`` names a serial line (a device path or ``rfc2217://``), not TCP."""
+    if "://" not in url:
+        return True
+    return url.split("://", 1)[0].lower() == "rfc2217"
+
+
+def open_transport(
+    url: str, *, baud: int = 9600, timeout: float = 0.05, write_timeout: float = 1.0
+) -> SerialTransport:
+    """Open ``url`` as an 8N1 raw link without flow control.
+
+    Args:
+        url: anything :func:`serial.serial_for_url` opens: ``/dev/ttyUSB0``, ``/dev/pts/5``,
+            ``socket://127.0.0.1:8101``, ``rfc2217://host:port``.
+        baud: line rate in bit/s (one of 9600, 19200, 38400, 57600, 115200).
+        timeout: default read wait in s for transports without a selectable descriptor.
+        write_timeout: s a write may block before TransportError (a peer that stopped reading).
+
+    Raises:
+        TransportError: the port cannot be opened: missing device (at once, no retry),
+            permission denied (with the dialout-group hint), busy, refused, bad URL.
+        ValueError: ``baud`` is not a Pioneer rate.
+    """
+    if not isinstance(url, str) or not url.strip():
+        raise TransportError("no port given (expected e.g. /dev/ttyUSB0 or socket://host:8101)")
+    if baud not in SUPPORTED_BAUDS:
+        raise ValueError(f"baud {baud} not one of {SUPPORTED_BAUDS}")
+    serial_line = is_serial_url(url)
+    try:
+        port = serial.serial_for_url(
+            url,
+            baudrate=baud,
+            bytesize=serial.EIGHTBITS,
+            parity=serial.PARITY_NONE,
+            stopbits=serial.STOPBITS_ONE,
+            xonxoff=False,
+            rtscts=False,
+            dsrdtr=False,
+            timeout=timeout,
+            write_timeout=write_timeout,
+            do_not_open=True,
+        )
+        if "://" not in url:
+            port.exclusive = True  # a second program on the same robot port fails clearly
+        port.open()
+    except ValueError as exc:
+        raise TransportError(f"cannot open {url}: {exc}") from exc
+    except (serial.SerialException, OSError) as exc:
+        raise TransportError(_describe(url, exc, "open")) from exc
+    log.debug("opened %s at %d baud", url, baud)
+    return SerialTransport(port, url, is_serial=serial_line)
+
+
+__all__ = ["SUPPORTED_BAUDS", "SerialTransport", "Transport", "is_serial_url", "open_transport"]

@@ -1,0 +1,202 @@
+"""Handshake logic of ArcosClient against scripted raw-byte peers on real ptys.
+
+These peers are deliberately small and *wrong* in ways the emulator is not (silent, stuck
+open, answering garbage), to reach the client's error paths with real bytes. The normal
+paths are exercised against the real emulator in test_client_emulator.py.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+import time
+
+import pytest
+
+import p3dx
+from p3dx.client import ArcosClient, ConnectSettings
+from p3dx.errors import ConnectError, ConnectionTimeout, HandshakeError, TransportError
+from p3dx.protocol import (
+    Command,
+    ConfigPacket,
+    Deframer,
+    Identity,
+    MotorSIP,
+    decode_command,
+    encode_command,
+    encode_config,
+    encode_identity,
+    encode_sip,
+)
+from p3dx.transport import open_transport
+
+IDENT = Identity("peer", "Pioneer", "p3dx-sh")
+
+
+class RawPeer:
+    """A robot side written from the docs in a few lines, on the master end of a pty.
+
+    ``mode``: "robot" (handshake, OPEN -> SIPs every 20 ms, CONFIG, CLOSE), "stuck_open"
+    (starts open streaming SIPs; CLOSE -> robot), "garbage" (answers every packet with
+    junk bytes), "no_sip" (handshakes but never streams), "silent".
+    """
+
+    def __init__(self, mode: str = "robot") -> None:
+        self.master, slave = os.openpty()
+        self.path = os.ttyname(slave)
+        os.close(slave)
+        self.mode = mode
+        self.open = mode == "stuck_open"
+        self.received: list[bytes] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="p3dx-test-peer", daemon=True)
+        self._thread.start()
+
+    def _send(self, data: bytes) -> None:
+        with contextlib.suppress(OSError):
+            os.write(self.master, data)
+
+    def _run(self) -> None:
+        import select
+
+        d = Deframer()
+        next_sip = time.monotonic()
+        x = 0
+        while not self._stop.is_set():
+            r, _, _ = select.select([self.master], [], [], 0.01)
+            if r:
+                try:
+                    chunk = os.read(self.master, 4096)
+                except OSError:
+                    chunk = b""
+                for pkt in d.feed(chunk):
+                    self.received.append(pkt)
+                    self._handle(pkt)
+            if self.open and self.mode != "no_sip" and time.monotonic() >= next_sip:
+                next_sip = time.monotonic() + 0.02
+                x += 1
+                self._send(encode_sip(MotorSIP(xpos_raw=x & 0xFFFF, battery_decivolts=125)))
+
+    def _handle(self, pkt: bytes) -> None:
+        if self.mode == "silent":
+            return
+        if self.mode == "garbage":
+            self._send(b"\x00\x01garbage\xfa\x00")
+            return
+        cmd = decode_command(pkt).command
+        if not self.open:
+            if cmd in (0, 1) and len(pkt) == 6 and not getattr(self, "_synced", False):
+                self._send(pkt)
+                if cmd == 1:
+                    self._step1 = True
+            elif cmd == 2 and getattr(self, "_step1", False):
+                self._send(encode_identity(IDENT))
+                self._synced = True
+            elif cmd == 1 and getattr(self, "_synced", False):
+                self.open = True
+            else:
+                self._step1 = False
+        else:
+            if cmd == Command.CLOSE:
+                self.open = False
+                self._synced = False
+                self._step1 = False
+                if self.mode == "stuck_open":
+                    self.mode = "robot"
+            elif cmd == Command.CONFIG:
+                self._send(encode_config(ConfigPacket("Pioneer", "p3dx-sh", "RAW")))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        os.close(self.master)
+
+
+@pytest.fixture
+def peer(request: pytest.FixtureRequest):
+    p = RawPeer(getattr(request, "param", "robot"))
+    yield p
+    p.close()
+
+
+def test_missing_device_fails_at_once() -> None:
+    t0 = time.monotonic()
+    with pytest.raises(TransportError) as err:
+        p3dx.connect("/dev/does-not-exist-p3dx")
+    assert time.monotonic() - t0 < 1.0
+    msg = str(err.value)
+    assert "/dev/does-not-exist-p3dx" in msg and "No such file" in msg
+
+
+def test_refused_tcp_names_url() -> None:
+    with pytest.raises(TransportError, match=r"socket://127\.0\.0\.1:1"):
+        p3dx.connect("socket://127.0.0.1:1")
+
+
+@pytest.mark.parametrize("peer", ["silent"], indirect=True)
+def test_silent_pty_default_settings(peer: RawPeer) -> None:
+    """No robot: ConnectError within 10 s naming port, every rate tried and the step."""
+    t0 = time.monotonic()
+    with pytest.raises(ConnectError) as err:
+        p3dx.connect(peer.path)
+    assert time.monotonic() - t0 < 10.0
+    msg = str(err.value)
+    assert isinstance(err.value, ConnectionTimeout) and isinstance(err.value, TimeoutError)
+    assert peer.path in msg
+    assert "9600, 38400, 115200, 19200, 57600 baud" in msg
+    assert "SYNC0" in msg and "no reply" in msg
+    # every path out sends the stop and CLOSE, even a failed connect
+    tail = [decode_command(p) for p in peer.received[-3:]]
+    assert [(c.command, c.value) for c in tail] == [(11, 0), (21, 0), (2, 1)]
+
+
+def test_connect_handshake_config_and_close(peer: RawPeer) -> None:
+    with p3dx.connect(peer.path, step_timeout_s=0.2) as robot:
+        assert robot.identity == IDENT
+        assert robot.config is not None and robot.config.serial_number == "RAW"
+        st = robot.wait_sip(1.0)
+        assert st.battery_v == pytest.approx(12.5)
+    cmds = [decode_command(p) for p in peer.received]
+    names = [c.name for c in cmds]
+    assert names[:3] == ["PULSE", "OPEN", "CLOSE"]  # SYNC0/1/2 share these numbers
+    assert names[-3:] == ["VEL", "RVEL", "CLOSE"]
+    assert not peer.open
+
+
+@pytest.mark.parametrize("peer", ["stuck_open"], indirect=True)
+def test_stale_open_session_is_closed_and_restarted(peer: RawPeer) -> None:
+    with p3dx.connect(peer.path) as robot:
+        assert robot.client.stats.stale_closes >= 1
+        robot.wait_sip(1.0)
+
+
+@pytest.mark.parametrize("peer", ["no_sip"], indirect=True)
+def test_open_without_sips_is_a_connect_error(peer: RawPeer) -> None:
+    with pytest.raises(ConnectError, match="no SIP after OPEN"):
+        p3dx.connect(peer.path, fallback_bauds=None)
+
+
+@pytest.mark.parametrize("peer", ["garbage"], indirect=True)
+def test_garbage_answers_time_out_with_step(peer: RawPeer) -> None:
+    t = open_transport(peer.path)
+    client = ArcosClient(t)
+    s = ConnectSettings(fallback_bauds=(), step_timeout_s=0.1, tries_first=3)
+    with pytest.raises(ConnectionTimeout, match=r"tried 9600 baud\): SYNC0 at 9600 baud") as err:
+        client.connect(s)
+    assert "not ARCOS packets" in str(err.value)
+    assert any(n.startswith("last frames:") for n in err.value.__notes__)  # the ring buffer
+    assert client.closed and t.closed
+    assert client.stats.bytes_skipped > 0
+
+
+def test_handshake_error_is_connect_error() -> None:
+    assert issubclass(HandshakeError, ConnectError)
+
+
+def test_bad_settings_raise_value_error() -> None:
+    with pytest.raises(ValueError):
+        ConnectSettings(baud=1234)
+    with pytest.raises(ValueError):
+        ConnectSettings(step_timeout_s=0)
+    assert encode_command(Command.PULSE) == bytes.fromhex("fafb03000000")

@@ -1,0 +1,60 @@
+"""``p3dx info`` against the emulator (pty, lockstep), a silent pty and bad usage."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from p3dx.emulator.serve import serve_pty
+from p3dx.emulator.server import Emulator
+from tools.cli import main
+
+
+def test_info_prints_identity_limits_battery_and_sips(capsys: pytest.CaptureFixture[str]) -> None:
+    with serve_pty(Emulator(battery_v=12.3), clock="lockstep") as h:
+        code = main(["info", "--port", h.url, "--sips", "3", "--switch-baud", "38400"])
+        out = capsys.readouterr().out
+        assert code == 0, out
+        assert h.emulator.state == "waiting" or h.emulator.state == "handshake"
+    assert "p3dx-emulator (Pioneer p3dx-sh)" in out
+    assert "at 38400 baud" in out
+    assert "12.3 V" in out
+    assert "motors off" in out
+    assert "TransVelMax" not in out and "trans      max" in out
+    assert out.count(" 0x") >= 4  # flags line + 3 SIP rows
+    assert "CLOSE sent" in out
+
+
+def test_info_on_silent_pty_exits_1_with_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    master, slave = os.openpty()
+    try:
+        path = os.ttyname(slave)
+        code = main(["info", "--port", path, "--baud", "38400", "--timeout", "0.6"])
+    finally:
+        os.close(master)
+        os.close(slave)
+    err = capsys.readouterr().err.strip()
+    assert code == 1
+    assert len(err.splitlines()) == 1
+    assert path in err and "38400" in err
+
+
+def test_info_missing_device_exits_1(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["info", "--port", "/dev/no-such-robot"]) == 1
+    assert "No such file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["info"],
+        ["info", "--port", "x", "--baud", "1234"],
+        ["info", "--port", "x", "--switch-baud", "fast"],
+        ["info", "--port", "x", "--sips", "-1"],
+        ["info", "--port", "x", "--timeout", "0"],
+    ],
+)
+def test_info_bad_usage_exits_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(argv) == 2
+    assert capsys.readouterr().err.strip()

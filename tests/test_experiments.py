@@ -1,0 +1,151 @@
+"""``p3dx experiments``: the paper's three experiments, both laws, Table 2, the figures.
+
+End to end: every run goes through the built-in emulator on a real pty in lockstep (the
+``p3dx track`` code path); the table is read back from table.csv and checked against each
+run's summary.json.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from tools.cli import main
+from tools.experiments import EXPERIMENTS, RunRow, format_markdown, format_table
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def experiments_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, int, str]:
+    out = tmp_path_factory.mktemp("exp") / "experiments"
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = main(["experiments", "--out", str(out)])
+    return out, code, buf.getvalue()
+
+
+def _table(out: Path) -> list[dict[str, str]]:
+    with open(out / "table.csv", encoding="utf-8", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.e2e
+def test_experiments_complete_and_fuzzy_beats_tanh_everywhere(
+    experiments_run: tuple[Path, int, str],
+) -> None:
+    out, code, text = experiments_run
+    assert code == 0, text
+    rows = _table(out)
+    assert len(rows) == 6
+    assert {r["exit_code"] for r in rows} == {"0"}
+    for exp in EXPERIMENTS:
+        got = {r["controller"]: r for r in rows if int(r["experiment"]) == exp.number}
+        fuzzy, tanh = got["fuzzy"], got["tanh"]
+        assert float(fuzzy["iae_m_s"]) < float(tanh["iae_m_s"]), exp.trajectory
+        assert float(fuzzy["itae_m_s2"]) < float(tanh["itae_m_s2"]), exp.trajectory
+    assert "fuzzy below tanh in both IAE and ITAE on 3 of 3 experiments" in text
+
+
+@pytest.mark.e2e
+def test_table_matches_each_runs_summary_and_paper(
+    experiments_run: tuple[Path, int, str],
+) -> None:
+    out, _, text = experiments_run
+    for r in _table(out):
+        run = out / r["run_dir"]
+        for name in ("log.csv", "capture.jsonl", "summary.json"):
+            assert (run / name).stat().st_size > 0, run / name
+        summary = json.loads((run / "summary.json").read_text())
+        assert float(r["iae_m_s"]) == summary["iae"]
+        assert float(r["itae_m_s2"]) == summary["itae"]
+        assert float(r["peak_poi_speed_m_s"]) == summary["peak_speeds_m_s"]["poi_measured"]
+        assert summary["settings"]["link"]["emulator"]["clock"] == "lockstep"
+    # the paper's values are printed next to ours, and Table 2 is in table.md too
+    for value in ("51.4", "19.0", "499.9", "64.6", "5.3", "2.4", "1.07", "24.79", "0.142",
+                  "0.426"):
+        assert f"({value})" in text
+    md = (out / "table.md").read_text()
+    assert "| 1 positioning |" in md and "(28.83)" in md
+    # positioning: the speed bounds of section 4 (Fig. 7)
+    pos = {r["controller"]: float(r["peak_poi_speed_m_s"]) for r in _table(out)
+           if r["trajectory"] == "positioning"}
+    assert pos["tanh"] <= 0.15 and pos["fuzzy"] <= 0.43
+
+
+@pytest.mark.e2e
+def test_figures_are_nonempty_pngs(experiments_run: tuple[Path, int, str]) -> None:
+    out, _, text = experiments_run
+    figs = sorted((out / "figures").glob("*.png"))
+    names = {f.name for f in figs}
+    assert names == {
+        "fig06-exp1-path.png", "fig07-exp1-speed.png", "fig08-exp1-error.png",
+        "fig09-exp1-vx_ex.png", "fig10-exp2-path.png", "fig11-exp2-error.png",
+        "fig12-exp3-path.png", "fig13-exp3-error.png",
+    }
+    for f in figs:
+        data = f.read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 10_000, f
+    assert "figures:" in text and "8 PNG" in text
+
+
+@pytest.mark.e2e
+def test_refuses_to_overwrite_a_table(
+    experiments_run: tuple[Path, int, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    out, _, _ = experiments_run
+    assert main(["experiments", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "table.csv" in err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["--eta", "0.3,0.025,20"], ["--dynamics", "no-such-preset"], ["--a", "-1"],
+     ["--bogus"], ["--a1", "50"]],
+)
+def test_bad_options_are_one_line_usage_errors(
+    argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["experiments", "--out", str(tmp_path / "x"), *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "error" in err
+    assert not (tmp_path / "x" / "table.csv").exists()
+
+
+def _row(n: int, ctrl: str, iae: float | None, itae: float | None) -> RunRow:
+    exp = EXPERIMENTS[n - 1]
+    return RunRow(exp, ctrl, Path(f"{n}-{exp.trajectory}-{ctrl}"), 0 if iae else 1,
+                  "" if iae else "link lost", iae, itae, 0.1 if iae else None, 0.0)
+
+
+def test_table_shows_failed_runs_and_counts_only_wins() -> None:
+    rows = [_row(1, "tanh", 50.0, 500.0), _row(1, "fuzzy", 20.0, 60.0),
+            _row(2, "tanh", 5.0, 18.0), _row(2, "fuzzy", 6.0, 3.0),
+            _row(3, "tanh", None, None), _row(3, "fuzzy", 1.0, 20.0)]
+    text = format_table(rows, dynamics="ideal")
+    lines = text.splitlines()
+    assert "dynamics ideal" in lines[0]
+    assert any(ln.startswith("3 eight") and "failed (1.07)" in ln for ln in lines)
+    assert lines[-1] == "fuzzy below tanh in both IAE and ITAE on 1 of 3 experiments"
+    md = format_markdown(rows)
+    assert md.count("\n| ") == 4  # header + three experiments
+
+
+def test_without_matplotlib_the_figures_are_skipped_with_a_note(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    import sys
+
+    from tools.experiments import draw_figures
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    figs, note = draw_figures([_row(1, "tanh", 50.0, 500.0)], tmp_path / "figures")
+    assert figs == () and note is not None and 'pip install -e ".[plot]"' in note
+    assert not (tmp_path / "figures").exists()

@@ -1,0 +1,156 @@
+"""Capture writer/reader round trips, damaged files, and the replay pacer."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from p3dx.protocol import Command, decode_command, encode_command
+from p3dx.recording import (
+    CaptureError,
+    CaptureRecord,
+    CaptureWriter,
+    describe,
+    pace,
+    read_capture,
+    write_records,
+)
+
+records_st = st.lists(
+    st.builds(
+        CaptureRecord,
+        t_s=st.floats(0, 1e5, allow_nan=False).map(lambda t: round(t, 6)),
+        direction=st.sampled_from(["tx", "rx"]),
+        raw=st.binary(min_size=0, max_size=64),
+    ),
+    max_size=30,
+)
+
+
+@settings(max_examples=50, deadline=None)
+@given(records_st)
+def test_round_trip_any_records(recs: list[CaptureRecord]) -> None:
+    buf = io.StringIO()
+    write_records(buf, recs, settings={"seed": 3})
+    cap = read_capture(io.StringIO(buf.getvalue()))
+    assert cap.settings == {"seed": 3}
+    assert cap.truncated is None
+    assert [(r.t_s, r.direction, r.raw) for r in cap.records] == [
+        (r.t_s, r.direction, r.raw) for r in recs
+    ]
+
+
+def test_writer_as_tap_relative_time_and_flush(tmp_path: Path) -> None:
+    path = tmp_path / "c.jsonl"
+    w = CaptureWriter(path, settings={"url": "/dev/pts/9", "obj": object()})
+    vel = encode_command(Command.VEL, -300)
+    w("tx", 100.0, vel, decode_command(vel))
+    w("rx", 100.25, b"\x01\x02", None)
+    # flushed per line: readable before close
+    lines = path.read_text().splitlines()
+    assert len(lines) == 3
+    assert json.loads(lines[1]) == {"t": 0.0, "dir": "tx", "hex": "fa fb 06 0b 1b 2c 01 37 1c",
+                                    "what": "VEL -300"}
+    w.close()
+    w.close()
+    w("tx", 101.0, vel, None)  # after close: ignored, no error
+    cap = read_capture(path)
+    assert [r.t_s for r in cap.records] == [0.0, 0.25]
+    assert cap.wire_bytes("tx") == vel and cap.wire_bytes("rx") == b"\x01\x02"
+    assert cap.records[1].line == 3
+    assert cap.settings["url"] == "/dev/pts/9"
+
+
+def test_truncated_last_line_keeps_earlier_records(tmp_path: Path) -> None:
+    path = tmp_path / "c.jsonl"
+    write_records(path, [CaptureRecord(0.0, "tx", b"\xfa"), CaptureRecord(0.1, "rx", b"\xfb")])
+    with open(path, "a") as fh:
+        fh.write('{"t": 0.2, "dir": "rx", "hex": "fa f')  # killed mid-write
+    cap = read_capture(path)
+    assert len(cap.records) == 2
+    assert cap.truncated is not None and cap.truncated.startswith(f"{path}:4:")
+
+
+def test_bad_middle_line_is_an_error_with_line_number(tmp_path: Path) -> None:
+    path = tmp_path / "c.jsonl"
+    write_records(path, [CaptureRecord(0.0, "tx", b"\x00")])
+    with open(path, "a") as fh:
+        fh.write('{"t": 1, "dir": "sideways", "hex": ""}\n')
+        fh.write('{"t": 2, "dir": "rx", "hex": "00"}\n')
+    with pytest.raises(CaptureError) as err:
+        read_capture(path)
+    assert err.value.line == 3 and f"{path}:3:" in str(err.value)
+    assert "dir" in str(err.value)
+    assert len(err.value.records) == 1
+    assert isinstance(err.value, ValueError)
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("", "empty capture"),
+        ('{"p3dx_capture": 2, "settings": {}}\n', "not a p3dx capture header"),
+        ("not json\n{}\n", ":1:"),
+        ('{"p3dx_capture": 1, "settings": []}\n', "settings"),
+        ('{"p3dx_capture": 1}\n{"t": "x", "dir": "tx", "hex": ""}\n{"t":0,"dir":"tx","hex":""}\n',
+         ":2: 't' must be"),
+        ('{"p3dx_capture": 1}\n{"t": 0, "dir": "tx", "hex": "zz"}\n{"t":0,"dir":"tx","hex":""}\n',
+         "not hex"),
+        ('{"p3dx_capture": 1}\n{"t": NaN, "dir": "tx", "hex": ""}\n{"t":0,"dir":"tx","hex":""}\n',
+         "finite"),
+    ],
+)
+def test_bad_files(text: str, needle: str) -> None:
+    with pytest.raises(CaptureError, match=needle):
+        read_capture(io.StringIO(text))
+
+
+def test_non_utf8_line(tmp_path: Path) -> None:
+    path = tmp_path / "c.jsonl"
+    path.write_bytes(
+        b'{"p3dx_capture": 1, "settings": {}}\n\xff\xfe\n{"t":0,"dir":"tx","hex":""}\n'
+    )
+    with pytest.raises(CaptureError, match=":2:"):
+        read_capture(path)
+
+
+def test_describe_labels() -> None:
+    assert describe("rx", b"\x01\x02") == "unframed 2 B"
+    sip = bytes.fromhex(
+        "FA FB 20 32 00 00 00 00 00 00 00 00 00 00 82 00 00 00 00 00 00 00 00 00 00 00 00 00"
+        " 82 00 00 00 00 33 04"
+    )
+    assert describe("rx", sip, object()) == "SIP_STOPPED"
+    assert describe("rx", sip, None) == "SIP_STOPPED (undecoded)"
+    assert describe("tx", encode_command(Command.PULSE)) == "PULSE"
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 50.0
+        self.sleeps: list[float] = []
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, dt: float) -> None:
+        self.sleeps.append(round(dt, 9))
+        self.t += dt
+
+
+def test_pace_on_injected_clock() -> None:
+    clock = FakeClock()
+    recs = [CaptureRecord(t, "rx", b"") for t in (10.0, 10.1, 10.1, 10.5)]
+    out = list(pace(recs, clock=clock, sleep=clock.sleep))
+    assert out == recs
+    assert clock.sleeps == [0.1, 0.4]
+    clock2 = FakeClock()
+    list(pace(recs, clock=clock2, sleep=clock2.sleep, speed=2.0))
+    assert clock2.sleeps == [0.05, 0.2]
+    with pytest.raises(ValueError):
+        list(pace(recs, clock=clock, sleep=clock.sleep, speed=0))

@@ -1,0 +1,138 @@
+"""``p3dx emulate``: run the software Pioneer on a pty or on TCP until Ctrl-C or SIGTERM.
+
+Layer: tools (CLI glue). The first line on stdout is where to connect (the pty path, e.g.
+``/dev/pts/5``, or ``socket://127.0.0.1:8101``), so scripts can read it; connects,
+disconnects and the closing counters go to stderr. Exit 0 on Ctrl-C/SIGTERM (the pty is
+closed), 2 for a bad option (one line), 1 if the server cannot start.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+import time
+from types import FrameType
+
+from p3dx.errors import ConfigError, TransportError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``p3dx emulate``."""
+    link = parser.add_mutually_exclusive_group()
+    link.add_argument("--pty", action="store_true", help="serve on a new pty (default)")
+    link.add_argument("--tcp", metavar="HOST:PORT", nargs="?", const="127.0.0.1:8101",
+                      help="serve on TCP (default 127.0.0.1:8101; ':0' picks a free port)")
+    clock = parser.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", action="store_true",
+                       help="advance one SIP cycle per client cycle (deterministic, fast)")
+    clock.add_argument("--speed", metavar="N", type=float, default=None,
+                       help="run N times faster than real time")
+    parser.add_argument("--dynamics", metavar="NAME|FILE.toml", default="laser",
+                        help="laser (default), no-laser, laut, ideal, or an identified "
+                             "[dynamics] theta TOML file")
+    parser.add_argument("--faults", metavar="SPEC", default="",
+                        help="e.g. drop=0.1,corrupt=0.02,estop=5-8,stall=left@10-12,"
+                             "battery=11.5@20,disconnect=30,ignore_hostbaud")
+    parser.add_argument("--name", default="p3dx-emulator", help="robot name in SYNC2/CONFIG")
+    parser.add_argument("--pose", metavar="X,Y,TH", default="0,0,0",
+                        help="initial pose: x m, y m, heading in degrees")
+    parser.add_argument("--room", metavar="WxH", default=None,
+                        help="a W m by H m room centred on the origin for the sonar")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the fault generators")
+    parser.add_argument("--no-pace", action="store_true",
+                        help="pty: do not pace bytes at the link rate (real time only)")
+
+
+def _pose(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        x, y, th = (float(p) for p in parts)
+    except ValueError:
+        raise ConfigError(f"--pose must be X,Y,TH (m, m, degrees), got {text!r}") from None
+    if not all(math.isfinite(v) for v in (x, y, th)):
+        raise ConfigError(f"--pose must be finite numbers, got {text!r}")
+    return x, y, math.radians(th)
+
+
+def _room(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    w, sep, h = text.lower().partition("x")
+    try:
+        room = (float(w), float(h)) if sep else None
+    except ValueError:
+        room = None
+    if room is None or not all(math.isfinite(v) and v > 0 for v in room):
+        raise ConfigError(f"--room must be WxH in metres, e.g. 6x4, got {text!r}")
+    return room
+
+
+def _address(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = "127.0.0.1", text
+    try:
+        number = int(port)
+    except ValueError:
+        number = -1
+    if not 0 <= number <= 65535:
+        raise ConfigError(f"--tcp must be HOST:PORT with a port 0-65535, got {text!r}")
+    return host or "127.0.0.1", number
+
+
+def run(args: argparse.Namespace) -> int:
+    """Start the emulator, print where it is, and serve until Ctrl-C or SIGTERM."""
+    from p3dx.emulator import Emulator, FaultPlan, serve_pty, serve_tcp
+
+    try:
+        if args.speed is not None and not (math.isfinite(args.speed)
+                                           and 0.01 <= args.speed <= 1000):
+            raise ConfigError(f"--speed must be 0.01-1000, got {args.speed:g}")
+        faults = FaultPlan.parse(args.faults)
+        emulator = Emulator(name=args.name, dynamics=args.dynamics, pose=_pose(args.pose),
+                            room=_room(args.room), faults=faults, seed=args.seed)
+        clock: str | float = "lockstep" if args.lockstep else (
+            "real" if args.speed in (None, 1.0) else float(args.speed))
+        address = _address(args.tcp) if args.tcp is not None else None
+    except ConfigError as exc:
+        print(f"p3dx emulate: error: {exc}", file=sys.stderr)
+        return 2
+
+    stop = threading.Event()
+    received: list[int] = []
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        received.append(signum)
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        try:
+            if address is None:
+                handle = serve_pty(emulator, clock=clock, pace=False if args.no_pace else None)
+            else:
+                handle = serve_tcp(*address, emulator=emulator, clock=clock)
+        except (TransportError, ConfigError) as exc:
+            print(f"p3dx emulate: error: {exc}", file=sys.stderr)
+            return 1
+        with handle:
+            handle.on_event(lambda text: print(f"{time.strftime('%H:%M:%S')} {text}",
+                                               file=sys.stderr, flush=True))
+            print(handle.url, flush=True)
+            print(f"p3dx emulate: {emulator.name} ({emulator.model.dynamics.name} dynamics, "
+                  f"{clock if isinstance(clock, str) else f'{clock:g}x'} clock) on "
+                  f"{handle.url}; Ctrl-C to stop", file=sys.stderr, flush=True)
+            while not stop.wait(0.5):
+                if handle.error is not None:
+                    print(f"p3dx emulate: error: the server stopped: {handle.error}",
+                          file=sys.stderr)
+                    return 1
+        nonzero = {k: v for k, v in emulator.counters.as_dict().items() if v}
+        print(f"p3dx emulate: stopped; counters {nonzero}", file=sys.stderr, flush=True)
+        return 0
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
