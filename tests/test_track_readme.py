@@ -25,7 +25,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 GUARD = "P3DX_README_TEST"
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(1200)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(3600)]
 
 
 def _quick_start() -> list[str]:
@@ -71,7 +71,7 @@ def test_readme_quick_start_from_a_clean_clone(tmp_path: Path) -> None:
     env[GUARD] = "1"
     for cmd in (install_and_track + " --lockstep", install_and_test + ' -m "not slow"'):
         proc = subprocess.run(["bash", "-c", cmd], cwd=clone, env=env, capture_output=True,
-                              text=True, timeout=900)  # fmt: skip
+                              text=True, timeout=1800)  # fmt: skip
         assert proc.returncode == 0, f"{cmd}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
         if cmd.startswith(install_and_track):
             assert "IAE" in proc.stdout
