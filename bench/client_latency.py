@@ -9,7 +9,9 @@ the moment the reader's read() returned the chunk holding a SIP's last byte
     .venv/bin/python bench/client_latency.py                  # 60 s, switched to 38400
     .venv/bin/python bench/client_latency.py --seconds 10 --switch-baud off   # 9600
 
-Targets (issue 4): p99 <= 2 ms, client CPU <= 5 % of one core at 10 Hz.
+Targets (issue 4): p99 <= 2 ms, client CPU <= 5 % of one core at 10 Hz. On a small
+shared machine the emulator's paced writes compete for the same cores, which shows in the
+tail; ``--no-pace`` takes that out for comparison.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ _EMULATOR = """
 import sys
 from p3dx.emulator.serve import serve_pty
 from p3dx.emulator.server import Emulator
-with serve_pty(Emulator(), clock="real") as h:
+with serve_pty(Emulator(), clock="real", pace=sys.argv[1] == "pace") as h:
     print(h.url, flush=True)
     sys.stdin.read()
 """
@@ -56,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="driving time (default 60)")
     ap.add_argument("--baud", type=int, default=9600, help="connect rate (default 9600)")
+    ap.add_argument("--no-pace", action="store_true",
+                    help="emulator writes at once instead of at the line rate")
     ap.add_argument("--switch-baud", default="38400",
                     help="HOSTBAUD target after CONFIG, or 'off' (default 38400)")
     args = ap.parse_args(argv)
@@ -63,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--seconds must be > 0")
     switch = None if args.switch_baud == "off" else int(args.switch_baud)
 
-    emu = subprocess.Popen([sys.executable, "-c", _EMULATOR], stdin=subprocess.PIPE,
+    pace = "no-pace" if args.no_pace else "pace"
+    emu = subprocess.Popen([sys.executable, "-c", _EMULATOR, pace], stdin=subprocess.PIPE,
                            stdout=subprocess.PIPE, text=True)
     try:
         assert emu.stdout is not None
@@ -94,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         emu.wait(timeout=10)
     lat = sorted(lat_ms)
     cpu_pct = 100.0 * (cpu1 - cpu0) / (wall1 - wall0)
-    print(f"client_latency: {len(lat)} cycles in {wall1 - wall0:.1f} s at {baud} baud "
+    print(f"client_latency: {len(lat)} cycles in {wall1 - wall0:.1f} s at {baud} baud, "
+          f"emulator {'unpaced' if args.no_pace else 'paced'} "
           f"(SIPs {stats.sips}, lost ~{stats.sips_lost}, keep-alives {stats.keepalives})")
     print(f"  SIP last byte -> VEL+RVEL written: p50 {_pct(lat, 0.50):.3f} ms, "
           f"p99 {_pct(lat, 0.99):.3f} ms, max {lat[-1] if lat else math.nan:.3f} ms "

@@ -107,9 +107,14 @@ def _latencies(capture: Path) -> tuple[list[float], list[float]]:
     writes: list[float] = []
     last_sip: float | None = None
     for r in recs:
-        if r.direction == "rx" and len(r.raw) > 3 and r.raw[3] in (
-            PacketType.SIP_STOPPED,
-            PacketType.SIP_MOVING,
+        if (
+            r.direction == "rx"
+            and len(r.raw) > 3
+            and r.raw[3]
+            in (
+                PacketType.SIP_STOPPED,
+                PacketType.SIP_MOVING,
+            )
         ):
             last_sip = r.t_s
         elif r.direction == "tx" and r.raw[3:4] == bytes([Command.RVEL]) and last_sip is not None:
@@ -140,8 +145,10 @@ def realtime(duration: float, base: Path) -> None:
     print("  SIP received -> VEL+RVEL written (ms): "
           f"p50 {_pct(lat, 50) * 1e3:.3f}  p99 {_pct(lat, 99) * 1e3:.3f}  "
           f"max {max(lat) * 1e3:.3f}")  # fmt: skip
-    print("  of which the loop (wait_sip returned -> written) (ms): "
-          f"p50 {_pct(loop_ms, 50):.3f}  p99 {_pct(loop_ms, 99):.3f}  max {max(loop_ms):.3f}")
+    print(
+        "  of which the loop (wait_sip returned -> written) (ms): "
+        f"p50 {_pct(loop_ms, 50):.3f}  p99 {_pct(loop_ms, 99):.3f}  max {max(loop_ms):.3f}"
+    )
     print("  command period - 100 ms (ms): "
           f"p1 {_pct(dev_ms, 1):+.3f}  p50 {_pct(dev_ms, 50):+.3f}  p99 {_pct(dev_ms, 99):+.3f}  "
           f"max |dev| {max(abs(d) for d in dev_ms):.3f}")  # fmt: skip

@@ -256,7 +256,10 @@ def _summary_from_columns(
         out["faults_seen"] = [*result.faults_seen, *faults]
     if extra:
         for key, value in extra.items():
-            out.setdefault(key, value)
+            # extras never overwrite a measured figure, but may fill an empty one (a run
+            # that never started has no RunResult: its caller says why in "exit")
+            if out.get(key) is None:
+                out[key] = value
     return out
 
 

@@ -416,18 +416,25 @@ def scripted_run(faults: str) -> tuple[bytes, dict[str, int]]:
         c.send(cmd(0), cmd(1), cmd(2), cmd(1))
         setup = [cmd(Command.ENABLE, 1), cmd(Command.ENCODER, 2)]
         seen_bad = 0
-        for k in range(60):
+
+        def wait_cycle() -> bytes | None:
+            """The next SIP, or None when the cycle's SIP arrived corrupted."""
+            nonlocal seen_bad
             p = None
             end = time.monotonic() + 2.0
             while p is None and c.deframer.bad_checksums == seen_bad:
                 assert time.monotonic() < end, "no SIP"
                 p = c.next(lambda p: p[3] in SIP, timeout=0.01)
-            if p is None:
-                seen_bad = c.deframer.bad_checksums
+            seen_bad = c.deframer.bad_checksums
+            return p
+
+        for k in range(60):
+            if wait_cycle() is None:
                 c.send(cmd(Command.PULSE))  # a corrupted SIP still ends our cycle
                 continue
             c.send(*setup, cmd(Command.VEL, 10 * k), cmd(Command.RVEL, (k % 7) - 3))
             setup = []
+        wait_cycle()  # the last cycle's SIP, then CLOSE (sent with it, the race is real)
         c.send(cmd(Command.CLOSE))
         c.collect(0.1)
         return bytes(c.raw), emu.counters.as_dict()
@@ -550,3 +557,48 @@ def test_handle_lifecycle_and_errors() -> None:
         serve_tcp(port=70000)
     with serve_tcp(port=0) as busy, pytest.raises(Exception, match="cannot listen"):
         serve_tcp(port=busy.address[1])  # type: ignore[index]
+
+
+# ---------------------------------------------------------------------- line speed (issue 8)
+def test_hostbaud_switch_and_a_robot_left_at_38400() -> None:
+    emu = Emulator()
+    with serve_pty(emu, clock="lockstep", lockstep_timeout_s=0.1) as h:
+        with client(h) as c:
+            c.send(cmd(0), cmd(1), cmd(2), cmd(1))
+            c.sip()
+            c.send(cmd(Command.HOSTBAUD, 2))
+            time.sleep(0.02)
+            c.set_baud(38400)
+            c.send(cmd(Command.PULSE))
+            assert c.sip().battery_decivolts == 130  # talking at 38400 now
+            c.send(cmd(Command.CONFIG))
+            raw = c.next(lambda p: p[3] == 0x20)
+            assert raw is not None
+            assert (decode_config(raw).host_baud, decode_config(raw).auto_baud) == (2, 2)
+            c.send(cmd(Command.CLOSE))
+            c.collect(0.1)
+        with client(h) as c:  # the next client starts at the FLASH rate: nothing
+            c.set_baud(9600)
+            c.send(cmd(0))
+            assert c.next(timeout=0.3) is None
+            c.set_baud(38400)  # ... and finds the robot at the switched rate
+            c.send(cmd(0))
+            assert c.next(timeout=1.0) == cmd(0)
+        assert emu.counters.baud_mismatch_bytes >= 6  # the SYNC0 sent at 9600
+
+
+def test_ignored_hostbaud_leaves_the_robot_at_its_rate() -> None:
+    emu = Emulator(faults=FaultPlan.parse("ignore_hostbaud"))
+    with serve_pty(emu, clock="lockstep", lockstep_timeout_s=0.1) as h, client(h) as c:
+        c.send(cmd(0), cmd(1), cmd(2), cmd(1))
+        c.sip()
+        c.send(cmd(Command.HOSTBAUD, 2))
+        time.sleep(0.02)
+        c.set_baud(38400)
+        c.send(cmd(Command.PULSE))
+        assert c.next(timeout=0.5) is None  # the switch was not answered
+        c.set_baud(9600)  # revert, as ARIA does after 900 ms
+        c.send(cmd(Command.PULSE))
+        assert c.sip().field_count == 23
+        assert emu.baud == 9600 and emu.counters.hostbaud_ignored == 1
+        assert emu.counters.baud_mismatch_bytes > 0

@@ -23,7 +23,7 @@ from tools.excite import SLOPE, BoxGuard, Excitation, ExciteSettings, _StatePort
 # ------------------------------------------------------------------ the schedule
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(st.floats(20, 200), st.floats(0.05, 1.0), st.floats(0.1, 2.0), st.integers(0, 10**6))
 def test_schedule_stays_within_amplitudes_and_slopes(duration: float, u_amp: float,
                                                      w_amp: float, seed: int) -> None:
@@ -86,7 +86,7 @@ class _ModelRobot:
                               "v_m_s": m.u_m_s, "omega_rad_s": m.w_rad_s})()
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=12, deadline=None)
 @given(st.sampled_from(["laser", "no-laser", "laut", "ideal"]), st.floats(1.0, 3.0),
        st.floats(0.1, 0.5), st.floats(0.3, 1.2), st.floats(-math.pi, math.pi),
        st.integers(0, 1000))

@@ -76,6 +76,4 @@ def test_readme_quick_start_from_a_clean_clone(tmp_path: Path) -> None:
         if cmd.startswith(install_and_track):
             assert "IAE" in proc.stdout
             (run,) = (clone / "runs").iterdir()
-            assert {"log.csv", "capture.jsonl", "summary.json"} <= {
-                p.name for p in run.iterdir()
-            }
+            assert {"log.csv", "capture.jsonl", "summary.json"} <= {p.name for p in run.iterdir()}

@@ -413,8 +413,8 @@ class LinkSettings:
             ]
             if given:
                 raise UsageError(
-                    f"{', '.join(given)} apply only to the built-in emulator, "
-                    f"not to --port {self.port}"
+                    f"{', '.join(given)} apply only to the built-in emulator, not to a "
+                    f"robot port ({self.port}, from --port or P3DX_PORT)"
                 )
         if self.lockstep and self.speed is not None:
             raise UsageError("--lockstep and --speed exclude each other")

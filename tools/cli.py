@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from types import ModuleType
@@ -81,6 +82,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("p3dx: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `p3dx ... | head`: the reader left; say nothing more
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
     except p3dx.P3dxError as exc:
         print(f"p3dx {args.command}: error: {exc}", file=sys.stderr)
         return 1

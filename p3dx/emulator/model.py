@@ -349,6 +349,13 @@ class RobotModel:
         """Both velocities exactly zero."""
         return self.u_m_s == 0.0 and self.w_rad_s == 0.0
 
+    @property
+    def at_rest(self) -> bool:
+        """Stopped with nothing to do (zero set-points, no MOVE/HEAD): time changes nothing."""
+        return (self.u_m_s == 0.0 and self.w_rad_s == 0.0 and not self.braking
+                and self._trans_mode == "vel" and self._rot_mode == "vel"
+                and ((self._v_cmd == 0.0 and self._w_cmd == 0.0) or self.hold))
+
     # ------------------------------------------------------------------ integration
     def _refs(self) -> tuple[float, float]:
         """Effective set-points (u_ref, w_ref) for the next sub-step, from the servo modes.
@@ -469,7 +476,7 @@ class RobotModel:
         """
         if not math.isfinite(dt) or dt < 0:
             raise ValueError(f"dt must be finite and >= 0, got {dt!r}")
-        if dt == 0.0:
+        if dt == 0.0 or self.at_rest:
             return
         n = max(1, math.ceil(dt / self.substep_s - 1e-9))
         h = dt / n

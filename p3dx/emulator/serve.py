@@ -14,7 +14,10 @@ Clocks (DESIGN §5):
   VEL2, PULSE, STOP or CLOSE, or ``lockstep_timeout_s`` = 1 s after the SIP), then
   advances the model one cycle. Commands are answered as they arrive. A SIP dropped by a
   fault does not wait; while the link is cut the loop runs at one cycle per cycle of wall
-  time. Emulated time stands still while no session is open.
+  time. Emulated time stands still while no session is open. Runs repeat byte for byte
+  when the client sends exactly one cycle end per SIP it receives, and only after it (a
+  cycle end sent before the SIP it answers, e.g. together with OPEN, may land on either
+  side of that SIP).
 
 Serial-line realism on a pty (issue 8): the emulator keeps its own fd of the slave, so it
 reads the termios speed the client set (pyserial's ``baudrate``) with ``tcgetattr``. When
@@ -22,13 +25,22 @@ reads the termios speed the client set (pyserial's ``baudrate``) with ``tcgetatt
 directions are lost (counted in ``baud_mismatch_bytes``), as on a real line at the wrong
 rate. With ``pace`` on (default in real time) every byte is written no earlier than 10 bit
 times after the previous one at the robot's rate, so a 16-sonar SIP (89 bytes) takes 93 ms
-at 9600 baud.
+at 9600 baud; a cycle whose bytes would start more than one cycle late (too much data for
+the rate) is skipped (``line_busy_cycles``). At most 2 KB wait unread on the client's side
+of a pty (a serial driver's buffer): a client that opens it after a crashed one finds a
+few stale SIPs, and later output is lost (``tx_dropped_bytes``).
+
+An in-process server shares the GIL with its client; Python's 5 ms switch interval can
+then delay a tick by a few ms when the client computes. ``p3dx emulate`` in its own
+process does not have that.
 """
 
 from __future__ import annotations
 
+import array
 import contextlib
 import errno
+import fcntl
 import logging
 import math
 import os
@@ -57,6 +69,8 @@ _BAUD_TO_TERMIOS = MappingProxyType({9600: termios.B9600, 19200: termios.B19200,
                                      115200: termios.B115200})
 _TERMIOS_TO_BAUD = MappingProxyType({v: k for k, v in _BAUD_TO_TERMIOS.items()})
 _MAX_QUEUE_BYTES = 65536
+_PTY_INPUT_LIMIT = 2048
+_PACE_WAKE_S = 0.0005  # paced writes at most every 0.5 ms (several bytes each at 115200)
 
 Tap = Callable[[str, float, bytes], None]
 """``tap(direction, t_monotonic, data)``: ``"tx"`` right after bytes are written to the
@@ -106,10 +120,22 @@ class _Link:
         return data if data else None
 
     def write(self, data: bytes) -> int:
-        """Write what fits now; returns the count (0 when the buffer is full)."""
+        """Write what fits now; returns the count (0 when the buffer is full).
+
+        On a pty at most ``_PTY_INPUT_LIMIT`` bytes wait unread on the client's side, as
+        in a serial driver's buffer, so a client that opens the port after a crashed one
+        finds seconds of stale SIPs at most, not minutes.
+        """
         try:
             if self.sock is not None:
                 return self.sock.send(data)
+            if self.slave_fd is not None:
+                buf = array.array("i", [0])
+                fcntl.ioctl(self.slave_fd, termios.FIONREAD, buf, True)
+                room = _PTY_INPUT_LIMIT - buf[0]
+                if room <= 0:
+                    return 0
+                data = data[:room]
             return os.write(self.fd, data)
         except (BlockingIOError, InterruptedError):
             return 0
@@ -159,6 +185,7 @@ class _Runner:
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
+        self._was_open = emulator.is_open
         self._wall0 = time.monotonic()
         self._sim0 = emulator.time_s
         self.thread = threading.Thread(target=self._main, name=f"p3dx-emulator-{kind}",
@@ -252,7 +279,7 @@ class _Runner:
             if byte_s:
                 end = min(end, int((now - head.start) / byte_s) + 1)
                 if end <= head.pos:
-                    return head.start + head.pos * byte_s
+                    return max(head.start + head.pos * byte_s, now + _PACE_WAKE_S)
             n = link.write(head.data[head.pos:end])
             if n:
                 self._tap("tx", head.data[head.pos:head.pos + n])
@@ -264,7 +291,7 @@ class _Runner:
             head.pos += n
             if head.pos < len(head.data):
                 if byte_s:
-                    return head.start + head.pos * byte_s
+                    return max(head.start + head.pos * byte_s, now + _PACE_WAKE_S)
                 return now  # partial write: retry at once
             if byte_s:
                 self.line_free_at = head.start + len(head.data) * byte_s
@@ -347,6 +374,14 @@ class _Runner:
             self._read_link()
         self._check_cut()
         self._flush()
+        self._check_session()
+
+    def _check_session(self) -> None:
+        """Report sessions opening and closing (the only 'connect' a pty can see)."""
+        now_open = self.emulator.is_open
+        if now_open != self._was_open:
+            self._was_open = now_open
+            self._event("session opened" if now_open else "session closed")
 
     # ---------------------------------------------------------------- loops
     def _main(self) -> None:

@@ -373,6 +373,8 @@ class Emulator:
         if not math.isfinite(dt_s) or dt_s < 0:
             raise ValueError(f"dt must be finite and >= 0, got {dt_s!r}")
         end = self.time_s + dt_s
+        if not self._open and self.model.at_rest:
+            self.time_s = end  # nothing can happen: skip ahead (an idle server for hours)
         while self.time_s < end - 1e-12:
             self._apply_conditions()
             chunk = min(0.02, end - self.time_s)
