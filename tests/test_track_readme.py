@@ -9,7 +9,9 @@ tested too. Two flags are appended to keep it quick, everything else is word for
 
 - command 1 gets ``--lockstep`` (the figure eight in under a second instead of 42 s of
   real time; the same code path, a pty and the serial client, with the emulator's clock);
-- command 2 gets ``-m "not slow"`` (so this test does not run itself inside itself).
+- command 2 gets two test files to run: the whole suite under command 2 is exactly what
+  CI's ``.ci/run`` executes in its own fresh clone, so here it only has to show that the
+  test extras install and pytest starts (running the suite inside itself would double it).
 """
 
 from __future__ import annotations
@@ -69,7 +71,8 @@ def test_readme_quick_start_from_a_clean_clone(tmp_path: Path) -> None:
     env.pop("P3DX_PORT", None)
     env.pop("P3DX_BAUD", None)
     env[GUARD] = "1"
-    for cmd in (install_and_track + " --lockstep", install_and_test + ' -m "not slow"'):
+    smoke = " tests/test_readme.py tests/test_layering.py"
+    for cmd in (install_and_track + " --lockstep", install_and_test + smoke):
         proc = subprocess.run(["bash", "-c", cmd], cwd=clone, env=env, capture_output=True,
                               text=True, timeout=1800)  # fmt: skip
         assert proc.returncode == 0, f"{cmd}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
