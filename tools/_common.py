@@ -249,6 +249,9 @@ EMULATOR_OPTIONS: tuple[Option, ...] = (
     Option("faults", ("--faults",), to_faults, "",
            "faults for the built-in emulator, e.g. drop=0.1,estop=5-8 (see p3dx emulate)",
            metavar="SPEC"),
+    Option("pace", ("--pace",), to_bool, None,
+           "built-in emulator sends its bytes at the line rate, 10 bits each (default: on in "
+           "real time, off in lockstep and at --speed N)", switch=True),
 )  # fmt: skip
 
 
@@ -388,6 +391,8 @@ class LinkSettings:
         dynamics: the built-in emulator's dynamics preset or file.
         faults: the built-in emulator's fault spec (``""``: none).
         seed: the built-in emulator's random seed.
+        pace: the built-in emulator paces its output at the line rate (``None``: on in real
+            time, off in lockstep and at N x, as :func:`~p3dx.emulator.serve_pty` does).
     """
 
     port: str | None = None
@@ -398,6 +403,7 @@ class LinkSettings:
     dynamics: str = "laser"
     faults: str = ""
     seed: int = 0
+    pace: bool | None = None
 
     def __post_init__(self) -> None:
         if self.port is not None:
@@ -408,6 +414,7 @@ class LinkSettings:
                     ("--speed", self.speed is not None),
                     ("--faults", bool(self.faults)),
                     ("--dynamics", self.dynamics != "laser"),
+                    ("--pace/--no-pace", self.pace is not None),
                 )
                 if on
             ]
@@ -432,7 +439,7 @@ class LinkSettings:
             UsageError: emulator options together with a port, or lockstep with speed.
         """
         kw = {k: values[k] for k in ("port", "baud", "switch_baud", "lockstep", "speed",
-                                     "dynamics", "faults") if k in values}  # fmt: skip
+                                     "dynamics", "faults", "pace") if k in values}  # fmt: skip
         return cls(**kw)
 
     def describe(self) -> dict[str, object]:
@@ -448,8 +455,16 @@ class LinkSettings:
                 "dynamics": self.dynamics,
                 "faults": self.faults,
                 "seed": self.seed,
+                "pace": self.paced,
             }
         return out
+
+    @property
+    def paced(self) -> bool:
+        """Whether the built-in emulator paces its bytes (``pace``, else on in real time)."""
+        if self.pace is not None:
+            return self.pace
+        return not self.lockstep and self.speed in (None, 1.0)
 
     @property
     def clock_name(self) -> str:
@@ -473,7 +488,7 @@ def fault_plan(spec: str) -> FaultPlan | None:
 def start_emulator(
     link: LinkSettings, *, pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
 ) -> Any:
-    """Start the built-in emulator on a pty with ``link``'s clock, dynamics and faults.
+    """Start the built-in emulator on a pty with ``link``'s clock, dynamics, faults and pacing.
 
     Returns the emulator handle (a context manager; ``.url``, ``.sim_time()``, ``.emulator``).
 
@@ -488,7 +503,7 @@ def start_emulator(
     clock: str | float = "lockstep" if link.lockstep else (link.speed or "real")
     if clock == 1.0:
         clock = "real"
-    return serve_pty(emulator, clock=clock)
+    return serve_pty(emulator, clock=clock, pace=link.pace)
 
 
 def client_clock(link: LinkSettings, handle: Any) -> Callable[[], float]:

@@ -49,7 +49,14 @@ def _load(module: str) -> ModuleType | None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The full parser; subcommands whose module is absent are left out."""
-    parser = _Parser(prog="p3dx", description=__doc__.splitlines()[0])
+    parser = _Parser(
+        prog="p3dx",
+        description="Drive a Pioneer 3-DX over ARCOS, or its software twin, and run the "
+        "fuzzy-gain trajectory tracker.",
+        epilog="Without --port, commands that drive a robot start the built-in emulator. "
+        "Exit codes: 0 ok, 1 robot/link/data problem, 2 bad usage, 130 Ctrl-C, 143 SIGTERM "
+        "(always after the robot was stopped). 'p3dx COMMAND --help' for each command.",
+    )
     parser.add_argument("--version", action="version", version=f"p3dx {p3dx.__version__}")
     parser.add_argument(
         "-v", "--verbose", action="count", default=0, help="more log output (-vv: wire hex)"
