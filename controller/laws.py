@@ -70,41 +70,28 @@ class Tracker(Protocol):
         ...
 
 
-class FuzzyTracker:
-    """The paper's law (eq. 11): ``nu = k(vD, e) e`` per axis with the fuzzy gains.
+class _PointTracker:
+    """What both laws share: eq. 11's structure ``[u, w] = C^-1(psi) ([xD', yD'] + nu)``.
 
-    Args:
-        gains: the designed gains (default: :meth:`FuzzyGains.paper`).
-        a: distance to the point of interest (m), > 0.
-
-    Raises:
-        ValueError: ``a`` is not > 0.
+    Subclasses give only the per-axis compensation ``_compensate(vD, e) -> (nu, k)``
+    (m/s, 1/s); the point of interest, the errors and the inverse kinematics live here once.
     """
 
-    __slots__ = ("_a", "_gain", "gains")
+    __slots__ = ("_a",)
 
-    def __init__(self, gains: FuzzyGains | None = None, a: float = DEFAULT_A) -> None:
-        self.gains = FuzzyGains.paper() if gains is None else gains
+    def __init__(self, a: float) -> None:
         self._a = check_a(a)
-        self._gain = self.gains.gain
 
     @property
     def a(self) -> float:
         """Distance from the axle centre to the point of interest (m)."""
         return self._a
 
-    def __repr__(self) -> str:
-        return f"FuzzyTracker(gains={self.gains!r}, a={self._a!r})"
-
-    def describe(self) -> dict[str, object]:
-        """``controller: fuzzy``, ``a_m``, the limits (m/s), eta (m) and a1..a6 (1/s)."""
-        g = self.gains
-        return {"controller": "fuzzy", "a_m": self._a, "t_vmax_m_s": g.t_vmax,
-                "r_vmax_m_s": g.r_vmax, "v_pos_m_s": g.v_pos, "eta_m": list(g.eta),
-                "gains_1_s": list(g.a)}  # fmt: skip
+    def _compensate(self, v_d: float, e: float) -> tuple[float, float]:
+        raise NotImplementedError
 
     def evaluate(self, pose: Pose, ref: RefLike) -> TrackerOutput:
-        """Eq. 11 for axle pose ``(x, y, psi)`` and ``ref = (x_d, y_d, xdot_d, ydot_d)``."""
+        """The law for axle pose ``(x, y, psi)`` and ``ref = (x_d, y_d, xdot_d, ydot_d)``."""
         x, y, psi = pose
         x_d, y_d, xdot_d, ydot_d = ref
         a = self._a
@@ -114,10 +101,8 @@ class FuzzyTracker:
         yp = y + a * s
         ex = x_d - xp
         ey = y_d - yp
-        kx = self._gain(xdot_d, ex)
-        ky = self._gain(ydot_d, ey)
-        nu_x = kx * ex
-        nu_y = ky * ey
+        nu_x, kx = self._compensate(xdot_d, ex)
+        nu_y, ky = self._compensate(ydot_d, ey)
         vx = xdot_d + nu_x
         vy = ydot_d + nu_y
         # eq. 2: [u, w] = C^-1(psi) [vx, vy]
@@ -131,7 +116,41 @@ class FuzzyTracker:
         return out[0], out[1]
 
 
-class TanhTracker:
+class FuzzyTracker(_PointTracker):
+    """The paper's law (eq. 11): ``nu = k(vD, e) e`` per axis with the fuzzy gains.
+
+    Args:
+        gains: the designed gains (default: :meth:`FuzzyGains.paper`).
+        a: distance to the point of interest (m), > 0.
+
+    Raises:
+        ValueError: ``a`` is not > 0.
+    """
+
+    __slots__ = ("_gain", "gains")
+
+    def __init__(self, gains: FuzzyGains | None = None, a: float = DEFAULT_A) -> None:
+        super().__init__(a)
+        self.gains = FuzzyGains.paper() if gains is None else gains
+        self._gain = self.gains.gain
+
+    def __repr__(self) -> str:
+        return f"FuzzyTracker(gains={self.gains!r}, a={self._a!r})"
+
+    def describe(self) -> dict[str, object]:
+        """``controller: fuzzy``, ``a_m``, the limits (m/s), eta (m) and a1..a6 (1/s)."""
+        g = self.gains
+        return {"controller": "fuzzy", "a_m": self._a, "t_vmax_m_s": g.t_vmax,
+                "r_vmax_m_s": g.r_vmax, "v_pos_m_s": g.v_pos, "eta_m": list(g.eta),
+                "gains_1_s": list(g.a)}  # fmt: skip
+
+    def _compensate(self, v_d: float, e: float) -> tuple[float, float]:
+        """``nu = k(vD, e) e`` with the fuzzy gain of eq. 12 (m/s, 1/s)."""
+        k = self._gain(v_d, e)
+        return k * e, k
+
+
+class TanhTracker(_PointTracker):
     """The baseline of Martins et al. (2008), eq. 38: ``nu = l tanh(k e / l)`` per axis.
 
     Args:
@@ -143,7 +162,7 @@ class TanhTracker:
         ValueError: a parameter is not a finite number > 0.
     """
 
-    __slots__ = ("_a", "_k_over_l", "k", "l")
+    __slots__ = ("_k_over_l", "k", "l")
 
     def __init__(
         self,
@@ -157,12 +176,7 @@ class TanhTracker:
         self.k = float(k)
         self.l = float(l)
         self._k_over_l = self.k / self.l
-        self._a = check_a(a)
-
-    @property
-    def a(self) -> float:
-        """Distance from the axle centre to the point of interest (m)."""
-        return self._a
+        super().__init__(a)
 
     def __repr__(self) -> str:
         return f"TanhTracker(k={self.k!r}, l={self.l!r}, a={self._a!r})"
@@ -171,32 +185,10 @@ class TanhTracker:
         """``controller: tanh``, ``a_m``, ``k_1_s`` and ``l_m_s``."""
         return {"controller": "tanh", "a_m": self._a, "k_1_s": self.k, "l_m_s": self.l}
 
-    def evaluate(self, pose: Pose, ref: RefLike) -> TrackerOutput:
-        """Eq. 38 for axle pose ``(x, y, psi)`` and ``ref = (x_d, y_d, xdot_d, ydot_d)``."""
-        x, y, psi = pose
-        x_d, y_d, xdot_d, ydot_d = ref
-        a = self._a
-        c = math.cos(psi)
-        s = math.sin(psi)
-        xp = x + a * c
-        yp = y + a * s
-        ex = x_d - xp
-        ey = y_d - yp
-        l = self.l  # noqa: E741
-        nu_x = l * math.tanh(self._k_over_l * ex)
-        nu_y = l * math.tanh(self._k_over_l * ey)
-        kx = nu_x / ex if ex != 0.0 else self.k
-        ky = nu_y / ey if ey != 0.0 else self.k
-        vx = xdot_d + nu_x
-        vy = ydot_d + nu_y
-        u = c * vx + s * vy
-        w = (c * vy - s * vx) / a
-        return TrackerOutput(u, w, ex, ey, kx, ky, nu_x, nu_y, xp, yp)
-
-    def command(self, pose: Pose, ref: RefLike) -> tuple[float, float]:
-        """``(u_ref m/s, omega_ref rad/s)`` of :meth:`evaluate`."""
-        out = self.evaluate(pose, ref)
-        return out[0], out[1]
+    def _compensate(self, v_d: float, e: float) -> tuple[float, float]:
+        """``nu = l tanh(k e / l)`` (eq. 38) and its effective gain ``nu / e`` (``k`` at 0)."""
+        nu = self.l * math.tanh(self._k_over_l * e)
+        return nu, (nu / e if e != 0.0 else self.k)
 
 
 __all__ = [
