@@ -298,12 +298,29 @@ def _show(value: object) -> str:
     return str(value)
 
 
+class _GivenNone:
+    """A flag given with a value that converts to ``None`` (``--switch-baud off``).
+
+    argparse's "not given" is ``None`` too; this marker keeps the two apart, so the command
+    line still wins over the file and the default. :func:`resolve` turns it into ``None``.
+    """
+
+    __slots__ = ()
+
+    def __repr__(self) -> str:
+        return "None (given)"
+
+
+_GIVEN_NONE = _GivenNone()
+
+
 def _argtype(opt: Option) -> Callable[[str], Any]:
     def convert(text: str) -> Any:
         try:
-            return opt.convert(text)
+            value = opt.convert(text)
         except ValueError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
+        return _GIVEN_NONE if value is None else value
 
     convert.__name__ = opt.key  # argparse names the type in some messages
     return convert
@@ -363,7 +380,9 @@ def resolve(
     out: dict[str, Any] = {}
     for opt in options:
         cli = getattr(args, opt.key, None)
-        if cli is not None:
+        if cli is _GIVEN_NONE:
+            out[opt.key] = None
+        elif cli is not None:
             out[opt.key] = cli
         elif opt.env and env.get(opt.env, "").strip():
             try:

@@ -1,0 +1,203 @@
+"""Issue 8 behaviour not covered elsewhere: an unanswered HOSTBAUD over a *paced* real-time
+pty, the rate in use in ``p3dx info`` (switched, reverted, and a robot left at 38400), and
+``baud_in_use`` in ``p3dx track``'s summary.json (switched, off, reverted).
+
+Already covered (not repeated here): the HOSTBAUD switch and a robot left at 38400 on the
+raw wire (tests/test_emulator_wire.py), ``p3dx.connect`` to a robot left at 38400 and an
+ignored HOSTBAUD in lockstep (tests/test_client_emulator.py), ``p3dx info`` at 38400 after a
+switch (tests/test_client_info.py). Wire times are figures of bench/line.py, not asserted.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from p3dx.client import ArcosClient, ConnectSettings
+from p3dx.emulator.faults import FaultPlan
+from p3dx.emulator.serve import serve_pty
+from p3dx.emulator.server import Emulator
+from p3dx.protocol import Command, Deframer, decode_command
+from p3dx.robot import Robot
+from p3dx.transport import SerialTransport, open_transport
+from tools.cli import main
+
+pytestmark = pytest.mark.e2e
+
+
+@dataclass
+class RateLog:
+    """The client's transport, noting every rate change and every write (monotonic s)."""
+
+    inner: SerialTransport
+    rates: list[tuple[float, int]] = field(default_factory=list)
+    writes: list[tuple[float, bytes]] = field(default_factory=list)
+
+    @property
+    def url(self) -> str:
+        return self.inner.url
+
+    @property
+    def is_serial(self) -> bool:
+        return self.inner.is_serial
+
+    @property
+    def baud(self) -> int:
+        return self.inner.baud
+
+    @property
+    def closed(self) -> bool:
+        return self.inner.closed
+
+    def set_baud(self, baud: int) -> None:
+        self.inner.set_baud(baud)
+        self.rates.append((time.monotonic(), baud))
+
+    def read(self, max_bytes: int, timeout_s: float) -> bytes:
+        return self.inner.read(max_bytes, timeout_s)
+
+    def write(self, data: bytes) -> None:
+        self.writes.append((time.monotonic(), data))
+        self.inner.write(data)
+
+    def reset_input(self) -> None:
+        self.inner.reset_input()
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def test_unanswered_switch_reverts_in_budget_and_session_goes_on_paced() -> None:
+    """Real time, pacing on: HOSTBAUD 115200 is ignored; the client reverts after its
+    900 ms budget and the session carries on at 9600 (commands in, SIPs out)."""
+    rx: list[tuple[float, bytes]] = []
+    lock = threading.Lock()
+
+    def tap(direction: str, t: float, data: bytes) -> None:
+        if direction == "rx":
+            with lock:
+                rx.append((t, data))
+
+    emu = Emulator(faults=FaultPlan.parse("ignore_hostbaud"))
+    with serve_pty(emu, clock="real") as h:  # real time: paced by default
+        h.add_tap(tap)
+        line = RateLog(open_transport(h.url, baud=9600))
+        client = ArcosClient(line)
+        with Robot(client) as robot:
+            client.connect(ConnectSettings(baud=9600, switch_baud=115200))
+            # the switch went out, the local rate changed, and came back to 9600
+            t_host = next(t for t, d in line.writes if d[3] == Command.HOSTBAUD)
+            assert [b for _, b in line.rates] == [115200, 9600]
+            t_there, t_back = (t for t, _ in line.rates)
+            assert t_host < t_there < t_back
+            # the full budget was given (10 + 10 ms, then 900 ms of PULSEs), and no more than
+            # that plus scheduling slack (the exact figure: bench/line.py)
+            assert 0.9 <= t_back - t_host < 1.5, t_back - t_host
+            pulses = [d for t, d in line.writes if t_there < t < t_back]
+            # at the new rate: PULSE after PULSE (one per 100 ms wait), nothing else
+            assert len(pulses) >= 5
+            assert all(decode_command(p).command == Command.PULSE for p in pulses)
+            assert robot.baud == 9600 and emu.baud == 9600
+            assert robot.stats.baud_reverts == 1 and robot.stats.baud_switches == 0
+            assert emu.counters.hostbaud_ignored == 1
+            lost = emu.counters.baud_mismatch_bytes
+            assert lost > 0  # the PULSEs at 115200 really were garbage to the robot
+
+            robot.enable_motors()
+            sips0 = robot.stats.sips
+            seqs = []
+            for _ in range(10):
+                seqs.append(robot.wait_sip(1.0).sip_seq)
+                robot.set_velocity(0.2, 0.0)
+            robot.stop()
+            robot.wait_sip(1.0)
+            assert seqs == sorted(set(seqs)) and robot.stats.sips - sips0 >= 10
+            assert emu.counters.baud_mismatch_bytes == lost  # one rate on both ends again
+            assert emu.true_pose[0] > 0.05  # the VELs moved the robot
+    with lock:
+        after = b"".join(d for t, d in rx if t > t_back)
+    cmds = [decode_command(p) for p in Deframer().feed(after)]
+    assert sum(1 for c in cmds if c.command == Command.VEL and c.value == 200) >= 9
+    assert any(c.command == Command.ENABLE for c in cmds)
+
+
+def _info(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
+    code = main(["info", *argv, "--sips", "1"])
+    return code, capsys.readouterr().out
+
+
+def _port_baud(out: str) -> int:
+    m = re.search(r"^port +\S+ at (\d+) baud$", out, re.M)
+    assert m, out
+    return int(m.group(1))
+
+
+def test_info_reports_rate_in_use_for_robot_left_switched(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Each ``p3dx info`` starts at 9600 and finds the robot wherever the last one left it."""
+    with serve_pty(Emulator(), clock="lockstep") as h:
+        code, out = _info(["--port", h.url, "--switch-baud", "38400"], capsys)
+        assert code == 0 and _port_baud(out) == 38400
+        assert "HostBaud 9600 (code 0), AutoBaud 2" in out
+        # a second connect, no options: found at 38400 (fallback), stays there
+        code, out = _info(["--port", h.url], capsys)
+        assert code == 0 and _port_baud(out) == 38400
+        assert "HostBaud 38400 (code 2)" in out
+        # from 38400 on to 115200, then a client that asks for no switch at all
+        code, out = _info(["--port", h.url, "--switch-baud", "115200"], capsys)
+        assert code == 0 and _port_baud(out) == 115200 and h.emulator.baud == 115200
+        code, out = _info(["--port", h.url, "--switch-baud", "off"], capsys)
+        assert code == 0 and _port_baud(out) == 115200
+        assert "HostBaud 115200 (code 4)" in out
+        assert h.emulator.counters.sessions == 4
+
+
+def test_info_reports_old_rate_after_unanswered_switch(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    with serve_pty(Emulator(faults=FaultPlan(ignore_hostbaud=True)), clock="lockstep") as h:
+        code, out = _info(["--port", h.url, "--switch-baud", "115200"], capsys)
+        assert code == 0 and _port_baud(out) == 9600
+        assert h.emulator.counters.hostbaud_ignored == 1
+
+
+def _track(tmp_path: Path, name: str, *extra: str) -> dict[str, object]:
+    out = tmp_path / name
+    code = main(["track", "--lockstep", "--trajectory", "line", "--duration", "1",
+                 "--out", str(out), *extra])  # fmt: skip
+    assert code == 0, name
+    summary: dict[str, object] = json.loads((out / "summary.json").read_text())
+    return summary
+
+
+def test_track_summary_records_rate_in_use(tmp_path: Path) -> None:
+    s = _track(tmp_path, "fast", "--switch-baud", "115200")
+    assert s["baud_in_use"] == 115200
+    link = s["settings"]["link"]  # type: ignore[index]
+    assert (link["baud"], link["switch_baud"]) == (9600, 115200)
+    assert link["emulator"]["pace"] is False  # lockstep: pacing off by default
+
+    s = _track(tmp_path, "off", "--switch-baud", "off", "--pace")
+    assert s["baud_in_use"] == 9600
+    assert s["settings"]["link"]["emulator"]["pace"] is True  # type: ignore[index]
+
+    s = _track(tmp_path, "reverted", "--switch-baud", "115200", "--faults", "ignore_hostbaud")
+    assert s["baud_in_use"] == 9600
+    assert s["robot_stats"]["baud_reverts"] == 1  # type: ignore[index]
+    assert "1 baud switches reverted" in s["faults_seen"]  # type: ignore[operator]
+
+
+@pytest.mark.parametrize("flag", ["--pace", "--no-pace"])
+def test_pace_is_for_the_builtin_emulator_only(
+    flag: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["track", "--port", "/dev/null", flag]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--pace/--no-pace" in err and "built-in" in err
