@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 
 import pytest
 
@@ -16,7 +17,11 @@ def test_info_prints_identity_limits_battery_and_sips(capsys: pytest.CaptureFixt
         code = main(["info", "--port", h.url, "--sips", "3", "--switch-baud", "38400"])
         out = capsys.readouterr().out
         assert code == 0, out
-        assert h.emulator.state == "waiting" or h.emulator.state == "handshake"
+        # the CLOSE is on the wire when info returns; the emulator thread reads it soon after
+        end = time.monotonic() + 2.0
+        while h.emulator.state == "open" and time.monotonic() < end:
+            time.sleep(0.01)
+        assert h.emulator.state in ("waiting", "handshake")
     assert "p3dx-emulator (Pioneer p3dx-sh)" in out
     assert "at 38400 baud" in out
     assert "12.3 V" in out
