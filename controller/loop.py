@@ -8,11 +8,12 @@ the robot's SIP stream is the clock. Reference time is ``state.t_s`` minus the f
 time, not in count.
 
 Safety: on every way out (duration reached, stale SIPs or lost link, e-stop, motors off,
-any exception, Ctrl-C, SIGTERM via :func:`sigterm_raises`) the first thing done is
-``robot.stop()`` (VEL 0 / RVEL 0). Closing the link (CLOSE) is the caller's job, through
+any exception, Ctrl-C, SIGTERM via :class:`SignalGuard`) the first thing done is
+``robot.stop()`` (VEL 0 / RVEL 0); from then on further signals are deferred, so a second
+Ctrl-C cannot cut the shutdown short. Closing the link (CLOSE) is the caller's job, through
 the robot's context manager::
 
-    with p3dx.connect(url) as robot, sigterm_raises(), RunLog(out) as runlog:
+    with SignalGuard(), p3dx.connect(url) as robot, RunLog(out) as runlog:
         robot.enable_motors()
         result = ControlLoop(robot, tracker, trajectory, on_cycle=runlog.write).run()
     runlog.write_summary(result, settings)
@@ -44,6 +45,9 @@ DEFAULT_STALE_S = 0.5
 #: A difference between requested and sent command larger than this counts as a saturation:
 #: above half the wire quantum (VEL: 1 mm/s, RVEL: 1 deg/s), so rounding alone never counts.
 DEFAULT_SATURATION_TOL = (1e-3, math.radians(1.0))
+#: Below this battery voltage (V) a run reports "battery low" (the firmware cuts out near it).
+DEFAULT_LOW_BATTERY_V = 11.0
+_MAX_STALL_REPORTS = 10
 
 
 # --- what the loop needs from a robot ------------------------------------------------
@@ -139,28 +143,121 @@ class ExitReason(enum.Enum):
 
 
 class Terminated(BaseException):
-    """SIGTERM arrived (raised by :func:`sigterm_raises`; a BaseException like Ctrl-C)."""
+    """SIGTERM arrived (raised by :class:`SignalGuard`; a BaseException like Ctrl-C)."""
+
+
+#: Exit code per signal: 128 + the signal number, as a shell reports it.
+SIGNAL_EXIT_CODES: dict[int, int] = {int(signal.SIGINT): 130, int(signal.SIGTERM): 143}
+
+
+class SignalGuard:
+    """SIGINT / SIGTERM as exceptions, but only the first one: later ones wait for shutdown.
+
+    Inside ``with SignalGuard() as guard:`` (main thread only; elsewhere nothing changes)
+    the first SIGINT raises :class:`KeyboardInterrupt` and the first SIGTERM
+    :class:`Terminated`. From then on, and from :meth:`hold` (the control loop calls it as
+    it starts stopping the robot), every further signal is only recorded: a second Ctrl-C
+    must not cut short the stop, CLOSE and summary that make a safe shutdown, which is
+    bounded in time (about a second) anyway. Afterwards :attr:`exit_code` gives 130 / 143
+    for the first signal received; :meth:`reraise` raises it once the shutdown is done.
+    Signals the process ignores (``SIG_IGN``, e.g. a background job's SIGINT) stay ignored.
+    The old handlers are restored on exit.
+
+    Args:
+        signals: the signal numbers to handle (default SIGINT and SIGTERM).
+    """
+
+    def __init__(self, signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)) -> None:
+        self._signums = tuple(int(s) for s in signals)
+        self._old: dict[int, object] = {}
+        self.installed = False
+        self.holding = False
+        self.received: list[int] = []
+        self.raised: int | None = None
+
+    @staticmethod
+    def current() -> SignalGuard | None:
+        """The guard whose handler is installed now (SIGTERM, else SIGINT), if any."""
+        if threading.current_thread() is not threading.main_thread():
+            return None
+        for signum in (signal.SIGTERM, signal.SIGINT):
+            owner = getattr(signal.getsignal(signum), "__self__", None)
+            if isinstance(owner, SignalGuard):
+                return owner
+        return None
+
+    def __enter__(self) -> SignalGuard:
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        for signum in self._signums:
+            old = signal.getsignal(signum)
+            if old is signal.SIG_IGN:
+                continue
+            self._old[signum] = signal.signal(signum, self._handle)
+        self.installed = bool(self._old)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for signum, old in self._old.items():
+            signal.signal(signum, old if old is not None else signal.SIG_DFL)  # type: ignore[arg-type]
+        self._old.clear()
+        self.installed = False
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        self.received.append(int(signum))
+        name = signal.Signals(signum).name
+        if self.holding:
+            log.info("%s while stopping: deferred until the robot is closed", name)
+            return
+        self.holding = True  # from the first one on, the shutdown must run to its end
+        self.raised = int(signum)
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise Terminated(f"signal {name}")
+
+    def hold(self) -> None:
+        """Defer every later signal (record it, do not raise): the shutdown has begun."""
+        self.holding = True
+
+    @property
+    def first(self) -> int | None:
+        """The first signal received (raised or deferred), or None."""
+        return self.received[0] if self.received else None
+
+    @property
+    def deferred(self) -> tuple[int, ...]:
+        """The signals recorded but not raised (all of them after the first raise)."""
+        out = list(self.received)
+        if self.raised is not None and self.raised in out:
+            out.remove(self.raised)
+        return tuple(out)
+
+    @property
+    def exit_code(self) -> int | None:
+        """130 (SIGINT) or 143 (SIGTERM) for the first signal received, None if none."""
+        first = self.first
+        return None if first is None else SIGNAL_EXIT_CODES.get(first, 128 + first)
+
+    def describe_first(self) -> str | None:
+        """``"interrupted (Ctrl-C)"`` / ``"terminated (signal SIGTERM)"`` for the first one."""
+        first = self.first
+        if first is None:
+            return None
+        if first == signal.SIGINT:
+            return "interrupted (Ctrl-C)"
+        return f"terminated (signal {signal.Signals(first).name})"
 
 
 @contextmanager
 def sigterm_raises() -> Iterator[bool]:
     """Turn SIGTERM into :class:`Terminated` inside the block; restore the old handler after.
 
-    Yields ``True`` if the handler was installed, ``False`` when not in the main thread
-    (Python lets only the main thread set signal handlers; nothing changes then).
+    A :class:`SignalGuard` for SIGTERM alone (later SIGTERMs are deferred). Yields ``True``
+    if the handler was installed, ``False`` when not in the main thread (Python lets only
+    the main thread set signal handlers; nothing changes then).
     """
-    if threading.current_thread() is not threading.main_thread():
-        yield False
-        return
-
-    def _raise(signum: int, frame: FrameType | None) -> None:
-        raise Terminated(f"signal {signal.Signals(signum).name}")
-
-    old = signal.signal(signal.SIGTERM, _raise)
-    try:
-        yield True
-    finally:
-        signal.signal(signal.SIGTERM, old if old is not None else signal.SIG_DFL)
+    with SignalGuard((signal.SIGTERM,)) as guard:
+        yield guard.installed
 
 
 class CycleRow(NamedTuple):
@@ -236,6 +333,9 @@ class _Stats:
     phase: str = "first SIP"
     latencies: list[float] = field(default_factory=list)
     faults: list[str] = field(default_factory=list)
+    stalls: int = 0
+    battery_low_t: float | None = None
+    battery_min_v: float = math.inf
 
 
 def _named_like(exc: BaseException, name: str) -> bool:
@@ -257,6 +357,14 @@ class ControlLoop:
         on_cycle: called with each :class:`CycleRow` (e.g. ``RunLog.write``); an exception
             from it ends the run like any other.
         saturation_tol: ``(m/s, rad/s)`` differences that count as the robot clamping.
+        low_battery_v: a battery below this (V) is reported in ``faults_seen`` (the run
+            goes on; ``None``: not checked). ARCOS's LowBattery alarm, or 11 V.
+        signals: the :class:`SignalGuard` to hold as the run ends (default: the one
+            installed, if any), so a second Ctrl-C cannot cut the stop short.
+
+    Stale SIPs are timed twice: by the wall clock (``wait_sip(stale_s)``) and by the
+    robot's clock (``state.t_s``), so a lockstep or N x emulator whose SIPs come quickly
+    in real time but far apart in its own time stops the run too.
 
     Raises:
         ValueError: a period, stale limit or duration that is not a finite positive number.
@@ -274,6 +382,8 @@ class ControlLoop:
         wall_clock: Callable[[], float] = time.monotonic,
         on_cycle: Callable[[CycleRow], object] | None = None,
         saturation_tol: tuple[float, float] = DEFAULT_SATURATION_TOL,
+        low_battery_v: float | None = DEFAULT_LOW_BATTERY_V,
+        signals: SignalGuard | None = None,
     ) -> None:
         if duration_s is None:
             duration_s = float(getattr(trajectory, "default_duration", math.nan))
@@ -290,6 +400,8 @@ class ControlLoop:
         self.wall_clock = wall_clock
         self.on_cycle = on_cycle
         self.saturation_tol = saturation_tol
+        self.low_battery_v = low_battery_v
+        self.signals = signals
 
     def settings(self) -> dict[str, object]:
         """JSON-ready loop, law and trajectory settings, for summary.json."""
@@ -297,6 +409,7 @@ class ControlLoop:
             "duration_s": self.duration_s,
             "period_s": self.period_s,
             "stale_s": self.stale_s,
+            "low_battery_v": self.low_battery_v,
         }
         describe = getattr(self.tracker, "describe", None)
         if callable(describe):
@@ -316,9 +429,14 @@ class ControlLoop:
         """
         st = _Stats()
         exc_seen: BaseException | None = None
+        guard = self.signals if self.signals is not None else SignalGuard.current()
         try:
             kind, detail = self._cycles(st)
+            if guard is not None:  # a signal from here on must not cut the stop short
+                guard.hold()
         except BaseException as exc:
+            if guard is not None:
+                guard.hold()
             stop_error = self._stop()  # FIRST, before anything else
             exc_seen = exc
             classified, detail = self._classify(exc, st)
@@ -329,6 +447,11 @@ class ControlLoop:
             stop_error = self._stop()  # FIRST, before anything else
         if kind is not ExitReason.COMPLETED:
             st.faults.append(f"{detail} (t={st.t_end:.2f} s)")
+        if st.battery_low_t is not None:
+            st.faults.append(
+                f"battery low ({st.battery_min_v:.1f} V, below {self.low_battery_v:g} V, "
+                f"from t={st.battery_low_t:.2f} s)"
+            )
         if st.lost:
             st.faults.append(f"{st.lost} SIPs lost in {st.gaps} gaps")
         if stop_error is not None:
@@ -361,6 +484,28 @@ class ControlLoop:
         else:
             log.warning("control run ended: %s", detail)
         return result
+
+    @staticmethod
+    def _watch(
+        state: StateLike, t: float, st: _Stats, stalled: tuple[bool, bool], low_v: float | None
+    ) -> tuple[bool, bool]:
+        """Note stalls (each onset) and a low battery in ``st``; they do not end the run."""
+        now = (bool(getattr(state, "stall_left", False)),
+               bool(getattr(state, "stall_right", False)))  # fmt: skip
+        new = [w for w, was, on in zip(("left", "right"), stalled, now, strict=True)
+               if on and not was]  # fmt: skip
+        if new:
+            st.stalls += 1
+            if st.stalls <= _MAX_STALL_REPORTS:
+                st.faults.append(f"stall {' and '.join(new)} (t={t:.2f} s)")
+            elif st.stalls == _MAX_STALL_REPORTS + 1:
+                st.faults.append("more stalls (not listed)")
+        v = state.battery_v
+        if low_v is not None and 0.0 < v < low_v:
+            if st.battery_low_t is None:
+                st.battery_low_t = t
+            st.battery_min_v = min(st.battery_min_v, v)
+        return now
 
     def _stop(self) -> str | None:
         """``robot.stop()``, retried once if a second Ctrl-C/SIGTERM interrupts it."""
@@ -404,7 +549,10 @@ class ControlLoop:
         tol_v, tol_w = self.saturation_tol
         a = tracker.a
         gap_limit = 1.5 * period
+        stale_gap = stale + 1e-6  # float noise in an emulator's n * 0.1 s time stamps
         end = self.duration_s - 1e-9
+        low_v = self.low_battery_v
+        stalled = (False, False)
 
         st.phase = "first SIP"
         state = robot.wait_sip(stale)
@@ -420,6 +568,12 @@ class ControlLoop:
             prev_t = state.t_s
             t = state.t_s - t0
             st.t_end = t
+            if gap > stale_gap:
+                return ExitReason.LINK_LOST, (
+                    f"link lost while waiting for SIP: no SIP for {gap:.2f} s by the robot's "
+                    f"clock (stale limit {stale:g} s)"
+                )
+            stalled = self._watch(state, t, st, stalled, low_v)
             if state.estop:
                 return ExitReason.ESTOP, "e-stop pressed: release it and re-enable the motors"
             if not state.motors_enabled:
@@ -460,15 +614,18 @@ class ControlLoop:
 
 
 __all__ = [
+    "DEFAULT_LOW_BATTERY_V",
     "DEFAULT_PERIOD_S",
     "DEFAULT_SATURATION_TOL",
     "DEFAULT_STALE_S",
+    "SIGNAL_EXIT_CODES",
     "ControlLoop",
     "CycleRow",
     "ExitReason",
     "RefSource",
     "RobotPort",
     "RunResult",
+    "SignalGuard",
     "StateLike",
     "Terminated",
     "sigterm_raises",

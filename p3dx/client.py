@@ -16,8 +16,9 @@ up); :mod:`p3dx.robot` turns them into SI. The client takes an already-open
   the link lost when no SIP arrived for ``link_timeout_s`` (or on an I/O error): it then
   commands VEL 0 / RVEL 0 / CLOSE, closes the port and wakes waiters with LinkLostError;
 * keeps a per-instance ring buffer of the last frames, attached as a note to errors;
-* ``close()``: VEL 0, RVEL 0, SONAR 0 (if sonar was on), CLOSE, join the thread, close
-  the port. Idempotent; used by ``__exit__`` and on every failure path of ``connect``.
+* ``close()``: VEL 0, RVEL 0, then SONAR 0 and VEL 0, RVEL 0 again (if sonar was on),
+  CLOSE, join the thread, close the port. Idempotent; used by ``__exit__`` and on every
+  failure path of ``connect``.
 
 Time: the injected ``clock`` stamps taps and SIP receive times (inject the lockstep
 emulator's sim time to get emulated time); every timeout uses real ``time.monotonic``.
@@ -745,7 +746,8 @@ class ArcosClient:
                 if now - self._last_sip_mono > self.link_timeout_s:
                     self._declare_lost(f"no SIP for {self.link_timeout_s:.3g} s")
                     return
-                if now - self._last_tx_mono >= self.keepalive_s:
+                if now - self._last_tx_mono >= self.keepalive_s and not self._closed:
+                    # (never while closing: the tail must stay VEL 0, RVEL 0, CLOSE)
                     try:
                         self._write([_PULSE])
                         self._stats.keepalives += 1
@@ -779,7 +781,9 @@ class ArcosClient:
         self._rx_pending += chunk
         self._on_packets(d.feed(chunk), now)
         self._report_skipped(now)
-        if d.bad_checksums != bad and self._opened and not self._stop.is_set():
+        if d.bad_checksums != bad and self._opened and not self._stop.is_set() and not (
+            self._closed
+        ):
             # Most likely a SIP lost to line noise. ARIA runs its cycle anyway when the SIP
             # does not come; a PULSE is the least we can send (it only feeds the watchdog),
             # and it ends the cycle of a lockstep emulator, which waits for the client.
@@ -829,7 +833,8 @@ class ArcosClient:
                 decoded = decode_identity(raw)
         except ProtocolError as exc:
             self._stats.decode_errors += 1
-            log.warning("undecodable 0x%02X packet (%s): %s", ptype, exc, raw.hex(" "))
+            # counted in stats (and reported by the tools): not one log line per packet
+            log.info("undecodable 0x%02X packet (%s): %s", ptype, exc, raw.hex(" "))
         taps = self._taps
         if taps:
             self._call_taps(taps, "rx", t, raw, decoded)
@@ -883,7 +888,8 @@ class ArcosClient:
         if self._link_lost is not None or self._closed:
             return
         self._link_lost = reason
-        log.error("%s: link lost: %s; stopping the robot and closing the port", self.url, reason)
+        # INFO: the caller gets LinkLostError with the reason; saying it twice is noise
+        log.info("%s: link lost: %s; stopping the robot and closing the port", self.url, reason)
         if not locked:
             self._write_lock.acquire()
         try:
@@ -908,32 +914,23 @@ class ArcosClient:
 
     # --- closing -------------------------------------------------------------------------------
     def close(self) -> None:
-        """VEL 0, RVEL 0, SONAR 0 (if sonar was on), CLOSE; join the reader; close the port.
+        """Stop, switch the sonar off, stop again, CLOSE; join the reader; close the port.
 
-        After the stop it waits for one more SIP (at most 0.2 s) before CLOSE. Idempotent,
-        never raises for a dead link (the writes are best effort then). If an
-        interrupt (Ctrl-C) breaks into it, calling it again sends the stop and CLOSE again.
+        On the wire: VEL 0, RVEL 0 first (stop before anything else); then, if the sonar
+        was on, SONAR 0 followed by VEL 0, RVEL 0 again; then CLOSE, so the last packets
+        are always VEL 0, RVEL 0, CLOSE. After each stop it waits for one more SIP (at most
+        0.2 s each), and no keep-alive PULSE is sent meanwhile. Idempotent, never raises for
+        a dead link (the writes are best effort then). If an interrupt (Ctrl-C) breaks into
+        it, calling it again sends the stop and CLOSE again (:attr:`close_done` tells).
         """
         with self._close_lock:
-            self._closed = True  # no new commands from here on
+            self._closed = True  # no new commands (nor keep-alives) from here on
             if self._close_done:
                 return
             if not self._close_sent:
                 if not self._t.closed:
                     try:
-                        live = self._opened and self._link_lost is None
-                        if live and self._stop_seq is not None:
-                            # Already stopped (stop(); close()): let its SIP come first, so
-                            # a lockstep run ends the same way every time.
-                            self._wait_newer(self._stop_seq, 0.2)
-                        seq = self._seq
-                        self._closing_write([_STOP_PACKETS[:9], _STOP_PACKETS[9:]])
-                        if live:
-                            # One SIP after the stop (<= 0.2 s) before CLOSE: the robot
-                            # took it, and the end of a lockstep run is deterministic.
-                            self._wait_newer(seq, 0.2)
-                        rest = [_SONAR_OFF, _CLOSE] if self._sonar_on else [_CLOSE]
-                        self._closing_write(rest)
+                        self._send_close_sequence()
                     except (TransportError, LinkLostError) as exc:
                         log.debug("%s: stop/CLOSE not sent: %s", self.url, exc)
                 # only reached when not interrupted: a Ctrl-C above lets a second close()
@@ -955,6 +952,31 @@ class ArcosClient:
                 self._cond.notify_all()
             self._close_done = True
 
+    @property
+    def close_done(self) -> bool:
+        """True once :meth:`close` ran to its end (the port is closed)."""
+        return self._close_done
+
+    def _send_close_sequence(self) -> None:
+        live = self._opened and self._link_lost is None
+        if live and self._stop_seq is not None:
+            # Already stopped (stop(); close()): let its SIP come first, so a lockstep run
+            # ends the same way every time.
+            self._wait_newer(self._stop_seq, 0.2)
+        stop = [_STOP_PACKETS[:9], _STOP_PACKETS[9:]]
+        seq = self._seq
+        self._closing_write(stop)
+        if live:
+            # One SIP after the stop (<= 0.2 s): the robot took it, and the end of a
+            # lockstep run is deterministic.
+            self._wait_newer(seq, 0.2)
+        if self._sonar_on:
+            seq = self._seq
+            self._closing_write([_SONAR_OFF, *stop])
+            if live:
+                self._wait_newer(seq, 0.2)
+        self._closing_write([_CLOSE])
+
     def _wait_newer(self, seq: int, timeout_s: float) -> None:
         end = time.monotonic() + timeout_s
         with self._cond:
@@ -975,6 +997,7 @@ class ArcosClient:
                     self._call_taps(self._taps, "tx", t, p, decode_command(p))
             self._t.write(b"".join(packets))
             self._stats.tx_packets += len(packets)
+            self._last_tx_mono = time.monotonic()
 
     def _note_frames(self, exc: BaseException) -> None:
         frames = self.last_frames()[-8:]

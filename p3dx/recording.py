@@ -72,11 +72,19 @@ class Capture:
         return b"".join(r.raw for r in self.records if r.direction == direction)
 
 
-def describe(direction: str, raw: bytes, packet: object | None = None) -> str:
-    """A short label for a packet: ``"VEL -300"``, ``"SIP_MOVING"``, ``"unframed 12 B"``."""
+def describe(
+    direction: str, raw: bytes, packet: object | None = None, *, handshake: bool = False
+) -> str:
+    """A short label for a packet: ``"VEL -300"``, ``"SIP_MOVING"``, ``"unframed 12 B"``.
+
+    With ``handshake`` (before the session's OPEN), the argument-less packets 0, 1 and 2
+    are the sync steps, labelled ``SYNC0``/``SYNC1``/``SYNC2`` (not PULSE/OPEN/CLOSE).
+    """
     if len(raw) < 6 or raw[:2] != b"\xfa\xfb" or raw[2] != len(raw) - 3:
         return f"unframed {len(raw)} B"
     code = raw[3]
+    if handshake and len(raw) == 6 and code in (0, 1, 2):
+        return f"SYNC{code}"
     if direction == "tx":
         try:
             name = Command(code).name
@@ -123,6 +131,7 @@ class CaptureWriter:
         self._t0 = t0
         self._closed = False
         self._failed = False
+        self._handshake = True  # until the client's OPEN: packets 0/1/2 are SYNC0/1/2
         self.records = 0
         header = {"p3dx_capture": CAPTURE_VERSION, "settings": dict(settings or {})}
         self._write_line(json.dumps(header, default=str, sort_keys=True))
@@ -140,8 +149,10 @@ class CaptureWriter:
                 "t": round(t_s - self._t0, 6),
                 "dir": direction,
                 "hex": raw.hex(" "),
-                "what": describe(direction, raw, packet),
+                "what": describe(direction, raw, packet, handshake=self._handshake),
             }
+            if direction == "tx" and len(raw) > 6 and raw[3] == Command.OPEN:
+                self._handshake = False
             self._write_line(json.dumps(rec))
             self.records += 1
 
@@ -151,7 +162,8 @@ class CaptureWriter:
             self._file.flush()
         except (OSError, ValueError) as exc:
             self._failed = True
-            log.error("capture write failed, capture stopped: %s", exc)
+            # a warning, not an error: the run goes on without its capture
+            log.warning("capture write failed, capture stopped: %s", exc)
 
     def close(self) -> None:
         """Flush and close the file (if we opened it); idempotent."""
@@ -162,8 +174,8 @@ class CaptureWriter:
             if self._owns:
                 try:
                     self._file.close()
-                except OSError as exc:
-                    log.error("closing capture: %s", exc)
+                except OSError as exc:  # after a failed write, already said once
+                    (log.debug if self._failed else log.warning)("closing capture: %s", exc)
 
     def __enter__(self) -> CaptureWriter:
         return self

@@ -39,6 +39,7 @@ from p3dx.errors import (
     MotorsDisabledError,
     NotConnectedError,
     ProtocolError,
+    TransportError,
 )
 from p3dx.params import RobotParams, params_for, wrap_angle
 from p3dx.protocol import (
@@ -176,6 +177,44 @@ class Odometry:
         return self.x_m, self.y_m, self.theta_cont_rad
 
 
+def _near_origin(p: RobotParams, sip: MotorSIP, tol_m: float, tol_rad: float) -> bool:
+    """Whether a SIP's raw pose is within ``tol_m`` (x and y) and ``tol_rad`` of zero."""
+    fresh = Odometry(p)
+    x, y, th = fresh.update(sip.xpos_raw, sip.ypos_raw, sip.thpos_raw)
+    return abs(x) <= tol_m and abs(y) <= tol_m and abs(wrap_angle(th)) <= tol_rad
+
+
+def check_url(url: str) -> None:
+    """Refuse a malformed ``socket://`` / ``rfc2217://`` URL with a clear message.
+
+    (pyserial's own message for, e.g., a TCP port above 65535 is about its URL options.)
+
+    Raises:
+        TransportError: no host, or a TCP port that is not a number in 1-65535.
+    """
+    from urllib.parse import urlsplit
+
+    scheme, sep, _ = url.partition("://")
+    if not sep or scheme.lower() not in ("socket", "rfc2217"):
+        return
+    want = f"expected {scheme}://HOST:PORT with PORT in 1-65535"
+    try:
+        parts = urlsplit(url)
+        port = parts.port
+    except ValueError:
+        netloc = url[len(scheme) + 3 :].split("/", 1)[0].split("?", 1)[0]
+        text = netloc.rpartition(":")[2]
+        what = f"TCP port {text} is out of range" if text.isdigit() else (
+            f"{text!r} is not a TCP port")
+        raise TransportError(f"bad port URL {url}: {what} ({want})") from None
+    if not parts.hostname:
+        raise TransportError(f"bad port URL {url}: no host ({want})")
+    if port is None:
+        raise TransportError(f"bad port URL {url}: no TCP port ({want})")
+    if not 1 <= port <= 65535:
+        raise TransportError(f"bad port URL {url}: TCP port {port} is out of range ({want})")
+
+
 def _limit(*candidates: float | int | None) -> float:
     """The smallest positive candidate (0 / None mean "not given")."""
     vals = [float(c) for c in candidates if c is not None and c > 0]
@@ -216,6 +255,8 @@ class Robot:
         self._refused = 0
         self._captures: list[CaptureWriter] = []
         self._limits_cache: tuple[ConfigPacket | None, float, float] | None = None
+        self._odo_reset_tol: tuple[float, float] | None = None  # SETO pending: (m, rad)
+        self._odo_reset_seq: int | None = None  # the SIP at which it took effect
         client.set_sip_hook(self._convert)
 
     # --- identity and limits ---------------------------------------------------------
@@ -323,6 +364,10 @@ class Robot:
         if self._odo is None:
             self._odo = Odometry(p)
             self._sonar = [None] * p.sonar_num
+        reset = self._odo_reset_tol
+        if reset is not None and self._odo_reset_seq is None and _near_origin(p, sip, *reset):
+            self._odo = Odometry(p)  # SETO took effect: unwrap afresh from the new origin
+            self._odo_reset_seq = ev.seq
         x, y, th = self._odo.update(sip.xpos_raw, sip.ypos_raw, sip.thpos_raw)
         new = []
         for disc, rng in sip.sonar:
@@ -468,6 +513,59 @@ class Robot:
             + ", ".join(causes)
         )
 
+    def reset_odometry(
+        self, *, sips: int = 10, tol_m: float = 0.005, settle_sips: int = 50
+    ) -> RobotState:
+        """SETO: make the current pose the origin, (0, 0, 0); returns the first state there.
+
+        First waits (up to ``settle_sips`` SIPs) until the robot is at rest, so a robot still
+        coasting from an earlier session does not carry that motion into the new origin.
+        Then sends SETO and answers each SIP with PULSE (which also ends a lockstep
+        emulator's cycle) until a SIP reports a pose within ``tol_m`` m and 2 degrees of
+        zero, resending SETO every third SIP. At that SIP the client-side unwrapping starts
+        afresh, so the reported pose is the robot's new one, (0, 0, 0), rather than the old
+        pose plus roll-overs. That state is also the next one :meth:`wait_sip` returns.
+
+        Raises:
+            ProtocolError: no SIP near the origin after ``sips`` SIPs (SETO not honoured).
+            LinkLostError, NotConnectedError: no session.
+        """
+        client = self._client
+        latest = client.latest_sip
+        seq = latest.seq if latest is not None else 0
+        seto = encode_command(Command.SETO)
+        pulse = encode_command(Command.PULSE)
+        st = self.state
+        for _ in range(max(0, settle_sips)):
+            if st is not None and abs(st.v_m_s) < 1e-3 and abs(st.omega_rad_s) < 0.01:
+                break
+            client.send_raw(pulse)  # ends the cycle (lockstep); feeds the watchdog
+            ev = client.wait_sip(1.0, after=seq)
+            seq = ev.seq
+            st = self._state_of(ev)
+        self._odo_reset_seq = None
+        self._odo_reset_tol = (tol_m, math.radians(2.0))
+        try:
+            for k in range(max(1, sips)):
+                if k % 3 == 0:
+                    client.send_raw(seto, pulse)  # PULSE ends the cycle (lockstep)
+                else:
+                    client.send_raw(pulse)
+                ev = client.wait_sip(1.0, after=seq)
+                seq = ev.seq
+                st = self._state_of(ev)
+                done = self._odo_reset_seq
+                if done is not None and seq >= done:
+                    log.info("%s: odometry reset (SETO) at SIP %d", self.url, seq)
+                    return st
+        finally:
+            self._odo_reset_tol = None
+        where = "no SIP" if st is None else f"({st.x_m:.3f} m, {st.y_m:.3f} m)"
+        raise ProtocolError(
+            f"{self.url}: the robot did not reset its odometry (SETO): the pose is still "
+            f"{where} after {sips} SIPs"
+        )
+
     def disable_motors(self) -> None:
         """VEL 0, RVEL 0, ENABLE 0. Raises LinkLostError / NotConnectedError."""
         self._client.send_raw(
@@ -562,12 +660,18 @@ class Robot:
 
     # --- lifecycle ----------------------------------------------------------------------------
     def close(self) -> None:
-        """VEL 0, RVEL 0, (SONAR 0), CLOSE; stop the reader; close the port. Idempotent."""
+        """VEL 0, RVEL 0, (SONAR 0, VEL 0, RVEL 0), CLOSE; stop the reader; close the port.
+
+        Idempotent. The captures are closed only once the client's close has finished: if
+        an interrupt breaks into it, a second call still sends (and records) the stop and
+        CLOSE.
+        """
         try:
             self._client.close()
         finally:
-            for w in self._captures:
-                w.close()
+            if self._client.close_done:
+                for w in self._captures:
+                    w.close()
 
     @property
     def closed(self) -> bool:
@@ -644,6 +748,12 @@ def connect(
         writer = CaptureWriter(capture, settings=meta)
     deadline = time.monotonic() + timeout
     attempt = 0
+    try:
+        check_url(url)
+    except BaseException:
+        if writer is not None:
+            writer.close()
+        raise
     while True:
         attempt += 1
         try:
@@ -692,4 +802,12 @@ def connect(
     return robot
 
 
-__all__ = ["NO_ECHO_MM", "Odometry", "Robot", "RobotState", "RobotStats", "connect"]
+__all__ = [
+    "NO_ECHO_MM",
+    "Odometry",
+    "Robot",
+    "RobotState",
+    "RobotStats",
+    "check_url",
+    "connect",
+]

@@ -5,6 +5,15 @@ from __future__ import annotations
 import threading
 
 import pytest
+from hypothesis import HealthCheck, settings
+
+# CI runs the suite once on a small shared machine: how long one example takes is not what
+# a property test checks, so no per-example deadline and no too_slow health check (both
+# fail at random under load). Tests' own @settings still set max_examples.
+settings.register_profile(
+    "p3dx", deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.load_profile("p3dx")
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -26,7 +35,7 @@ def no_leaked_threads():
     """Fail a test that leaves a non-daemon or p3dx-named thread running."""
     before = set(threading.enumerate())
     yield
-    deadline = 2.0
+    deadline = 5.0  # threads joined with a timeout may end late on a busy machine
     import time
 
     end = time.monotonic() + deadline

@@ -18,7 +18,7 @@ def test_info_prints_identity_limits_battery_and_sips(capsys: pytest.CaptureFixt
         out = capsys.readouterr().out
         assert code == 0, out
         # the CLOSE is on the wire when info returns; the emulator thread reads it soon after
-        end = time.monotonic() + 2.0
+        end = time.monotonic() + 5.0
         while h.emulator.state == "open" and time.monotonic() < end:
             time.sleep(0.01)
         assert h.emulator.state in ("waiting", "handshake")

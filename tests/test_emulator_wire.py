@@ -14,6 +14,7 @@ import os
 import select
 import socket
 import termios
+import threading
 import time
 import tty
 from collections.abc import Callable, Iterator
@@ -124,6 +125,17 @@ class Raw:
             os.close(self.fd)
 
 
+def wait_for(cond: Callable[[], bool], timeout: float = 5.0) -> bool:
+    """Poll ``cond`` until it holds (True) or ``timeout`` s pass (False): the serve thread
+    can be slow to read what was sent on a busy machine, so no fixed window is enough."""
+    end = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() >= end:
+            return False
+        time.sleep(0.005)
+    return True
+
+
 @contextlib.contextmanager
 def client(handle: EmulatorHandle) -> Iterator[Raw]:
     c = Raw(handle)
@@ -211,13 +223,14 @@ def test_aria_connect_sequence_over_a_paced_pty() -> None:
         assert sip.motors_enabled and sip.moving and sip.left_vel_mm_s > 0
         assert emu.counters.unknown_commands == 0 and emu.counters.bad_checksums == 0
         c.send(cmd(Command.CLOSE, 1))
-        c.collect(0.3)
-        assert emu.state == "waiting"
+        assert wait_for(lambda: emu.state == "waiting")
+        c.collect(0.3)  # whatever was already on the line
         assert c.collect(0.3) == []  # SIPs stopped
         assert emu.baud == 38400  # the switched rate is a robot-side setting
         c.set_baud(9600)  # a client at the FLASH rate now gets nothing through
         c.send(cmd(0))
-        assert c.next(timeout=0.3) is None and emu.counters.baud_mismatch_bytes > 0
+        assert wait_for(lambda: emu.counters.baud_mismatch_bytes > 0)
+        assert c.next(timeout=0.3) is None
 
 
 def test_aria_over_tcp_in_lockstep() -> None:
@@ -262,8 +275,8 @@ def test_p2os_connect_sequence() -> None:
         assert sip.digout == 0 and sip.grip_state == 0
         c.send(cmd(Command.STOP))  # bare STOP, then bare CLOSE
         c.send(cmd(Command.CLOSE))
-        c.collect(0.2)
-        assert emu.state == "waiting" and emu.counters.unknown_commands == 0
+        assert wait_for(lambda: emu.state == "waiting")
+        assert emu.counters.unknown_commands == 0
 
 
 def test_soar_connect_sequence() -> None:
@@ -305,8 +318,8 @@ def test_soar_connect_sequence() -> None:
         assert sip.field_count >= 18  # soar needs fields up to CHARGESTATE
         c.send(cmd(Command.SETO))
         c.send(cmd(Command.STOP), cmd(Command.CLOSE))
-        c.collect(0.1)
-        assert emu.state == "waiting" and emu.counters.unknown_commands == 0
+        assert wait_for(lambda: emu.state == "waiting")
+        assert emu.counters.unknown_commands == 0
 
 
 def test_stale_session_recovered_by_close_and_resync() -> None:
@@ -436,6 +449,7 @@ def scripted_run(faults: str) -> tuple[bytes, dict[str, int]]:
             setup = []
         wait_cycle()  # the last cycle's SIP, then CLOSE (sent with it, the race is real)
         c.send(cmd(Command.CLOSE))
+        assert wait_for(lambda: emu.state == "waiting")  # counters final
         c.collect(0.1)
         return bytes(c.raw), emu.counters.as_dict()
 
@@ -465,6 +479,7 @@ def test_drop_corrupt_garbage_seen_by_the_client() -> None:
             p = c.next(lambda p: p[3] in SIP, timeout=0.3)
             good += p is not None
         c.send(cmd(Command.CLOSE))
+        assert wait_for(lambda: emu.state == "waiting")  # no SIP after this one
         c.collect(0.2)
         n = emu.counters
         assert n.sips_dropped > 0 and n.sips_corrupted > 0 and n.garbage_bytes > 0
@@ -532,13 +547,9 @@ def test_tcp_one_client_at_a_time() -> None:
         with client(h) as second:
             assert second.next(timeout=2.0) is None and second.eof
         first.send(cmd(1), cmd(2), cmd(1))
-        first.collect(0.2)
-        assert h.emulator.state == "open"
+        assert wait_for(lambda: h.emulator.state == "open")
         first.close()
-        end = time.monotonic() + 2
-        while h.emulator.state != "waiting" and time.monotonic() < end:
-            time.sleep(0.01)
-        assert h.emulator.state == "waiting"  # the session ended with the client
+        assert wait_for(lambda: h.emulator.state == "waiting")  # the session ended with it
         with client(h) as third:
             third.send(cmd(0))
             assert third.next(timeout=2.0) == cmd(0)
@@ -576,10 +587,13 @@ def test_hostbaud_switch_and_a_robot_left_at_38400() -> None:
             assert raw is not None
             assert (decode_config(raw).host_baud, decode_config(raw).auto_baud) == (2, 2)
             c.send(cmd(Command.CLOSE))
+            assert wait_for(lambda: emu.state == "waiting")
             c.collect(0.1)
         with client(h) as c:  # the next client starts at the FLASH rate: nothing
             c.set_baud(9600)
+            lost = emu.counters.baud_mismatch_bytes
             c.send(cmd(0))
+            assert wait_for(lambda: emu.counters.baud_mismatch_bytes > lost)
             assert c.next(timeout=0.3) is None
             c.set_baud(38400)  # ... and finds the robot at the switched rate
             c.send(cmd(0))
@@ -602,3 +616,35 @@ def test_ignored_hostbaud_leaves_the_robot_at_its_rate() -> None:
         assert c.sip().field_count == 23
         assert emu.baud == 9600 and emu.counters.hostbaud_ignored == 1
         assert emu.counters.baud_mismatch_bytes > 0
+
+
+def test_hostbaud_read_only_after_the_client_changed_rate_is_still_heard() -> None:
+    """A HOSTBAUD written at the old rate counts even when the serve thread gets to it only
+    after the client has switched (a busy CPU or the GIL can hold it up longer than ARIA's
+    10 ms). The serve thread is held deterministically by an rx tap that blocks."""
+    emu = Emulator()
+    armed, entered, release = threading.Event(), threading.Event(), threading.Event()
+
+    def hold(direction: str, t: float, data: bytes) -> None:
+        if direction == "rx" and armed.is_set():
+            armed.clear()
+            entered.set()
+            release.wait(5.0)
+
+    with serve_pty(emu, clock="lockstep", lockstep_timeout_s=0.1) as h, client(h) as c:
+        h.add_tap(hold)
+        c.send(cmd(0), cmd(1), cmd(2), cmd(1))
+        c.sip()
+        armed.set()
+        c.send(cmd(Command.PULSE))  # read at 9600, then the serve thread is held
+        assert entered.wait(5.0)
+        c.send(cmd(Command.HOSTBAUD, 2))  # waits unread in the pty ...
+        c.set_baud(38400)  # ... while the client switches
+        release.set()
+        got = None
+        end = time.monotonic() + 3.0
+        while got is None and time.monotonic() < end:
+            c.send(cmd(Command.PULSE))
+            got = c.next(lambda p: p[3] in SIP, timeout=0.2)
+        assert got is not None, "no SIP at 38400"
+        assert emu.baud == 38400 and emu.counters.hostbaud_switches == 1

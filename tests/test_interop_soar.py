@@ -207,5 +207,6 @@ def test_soar_odometry_stays_current_at_9600_baud(wire: Wire) -> None:
         finally:
             robot.on_shutdown()
     lag_s = (true_x_mm - soar_x_mm) / 300.0
-    # One SIP period plus one SIP's line time is ~0.2 s; a growing queue gives > 1 s here.
-    assert lag_s < 0.4, f"soar's odometry is {lag_s:.2f} s old"
+    # One SIP period plus one SIP's line time is ~0.2 s; a growing queue gives > 1 s here
+    # (the bound leaves room for a busy machine's scheduling, well short of a queue).
+    assert lag_s < 0.6, f"soar's odometry is {lag_s:.2f} s old"

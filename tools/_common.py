@@ -20,13 +20,16 @@ stays quiet when stdout is not a terminal.
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import os
 import shutil
+import stat
 import sys
 import time
 import tomllib
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -145,9 +148,11 @@ def to_choice(*choices: str) -> Callable[[object], str]:
     return convert
 
 
-def to_floats(n: int, *, lo_open: float | None = None) -> Callable[[object], tuple[float, ...]]:
-    """``n`` finite floats, as ``"A,B,C"`` or a TOML array (each > ``lo_open`` if given)."""
-    one = to_float(lo=lo_open, lo_open=lo_open is not None)
+def to_floats(
+    n: int, *, lo_open: float | None = None, hi: float | None = None
+) -> Callable[[object], tuple[float, ...]]:
+    """``n`` finite floats, as ``"A,B,C"`` or a TOML array (each in (``lo_open``, ``hi``])."""
+    one = to_float(lo=lo_open, hi=hi, lo_open=lo_open is not None)
 
     def convert(value: object) -> tuple[float, ...]:
         if isinstance(value, list | tuple):
@@ -159,6 +164,19 @@ def to_floats(n: int, *, lo_open: float | None = None) -> Callable[[object], tup
         return tuple(one(c) for c in items)
 
     return convert
+
+
+def to_port(value: object) -> str:
+    """A robot port: a device path or a URL (``socket://HOST:PORT`` checked here)."""
+    from p3dx.errors import TransportError
+    from p3dx.robot import check_url
+
+    text = to_str(value)
+    try:
+        check_url(text)
+    except TransportError as exc:
+        raise ValueError(str(exc)) from None
+    return text
 
 
 def to_baud(value: object) -> int:
@@ -224,7 +242,7 @@ class Option:
 
 #: How to reach the robot; the built-in emulator when no port is given.
 LINK_OPTIONS: tuple[Option, ...] = (
-    Option("port", ("--port",), to_str, None,
+    Option("port", ("--port",), to_port, None,
            "the robot's port or URL (/dev/ttyUSB0, socket://host:8101); without it the "
            "built-in emulator runs on a pty [env P3DX_PORT]", metavar="URL", env="P3DX_PORT"),
     Option("baud", ("--baud",), to_baud, 9600,
@@ -332,11 +350,9 @@ def load_toml(path: str, command: str, options: Sequence[Option]) -> dict[str, A
     Raises:
         UsageError: unreadable file, bad TOML, unknown key, or a bad value (names the key).
     """
+    text = _read_config(path)
     try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except OSError as exc:
-        raise UsageError(f"cannot read config {path}: {exc.strerror or exc}") from None
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"config {path}: not valid TOML ({exc})") from None
     by_key = {o.key: o for o in options if not o.cli_only}
@@ -360,6 +376,48 @@ def load_toml(path: str, command: str, options: Sequence[Option]) -> dict[str, A
         except ValueError as exc:
             raise UsageError(f"config {path}: {label}: {exc}") from None
     return out
+
+
+#: A config file larger than this is refused (a settings file is a few hundred bytes).
+MAX_CONFIG_BYTES = 1 << 20
+
+
+def _read_config(path: str) -> str:
+    """The text of a config file; only a regular, UTF-8 file of at most 1 MiB is read.
+
+    Opened non-blocking and checked with ``fstat`` before reading, so a FIFO or a device
+    (``/dev/zero``) is refused at once instead of hanging or reading forever.
+
+    Raises:
+        UsageError: missing or unreadable, not a regular file, too large, or not UTF-8.
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except OSError as exc:
+        raise UsageError(f"cannot read config {path}: {exc.strerror or exc}") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            kind = "a directory" if stat.S_ISDIR(info.st_mode) else "not a regular file"
+            raise UsageError(f"config {path}: {kind} (give a .toml file)")
+        if info.st_size > MAX_CONFIG_BYTES:
+            raise UsageError(
+                f"config {path}: {info.st_size} bytes is too large for a settings file "
+                f"(at most {MAX_CONFIG_BYTES})"
+            )
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            data = fh.read(MAX_CONFIG_BYTES + 1)
+    except OSError as exc:
+        raise UsageError(f"cannot read config {path}: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise UsageError(
+            f"config {path}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
+            f"{exc.start}); TOML files are UTF-8"
+        ) from None
 
 
 def resolve(
@@ -621,8 +679,54 @@ class StatusLine:
         self.close()
 
 
+@contextmanager
+def loop_logs_quiet(verbose: int) -> Iterator[None]:
+    """Without ``-v``, the loop's own report of why it stopped is left out of stderr.
+
+    The tool prints that reason as its one line; the loop's log record would be a second
+    line (and, for an unexpected error, a traceback). ``-v`` shows them again.
+    """
+    logger = logging.getLogger("controller.loop")
+    old = logger.level
+    if not verbose:
+        logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        logger.setLevel(old)
+
+
 def error_line(command: str, message: str, code: int = EXIT_USAGE) -> int:
     """Print ``p3dx COMMAND: error: MESSAGE`` (one line) on stderr and return ``code``."""
     first = " ".join(str(message).split())
-    print(f"p3dx {command}: error: {first}", file=sys.stderr)
+    emit([f"p3dx {command}: error: {first}"], sys.stderr)
     return code
+
+
+def emit(lines: Sequence[str], stream: IO[str] | None = None) -> bool:
+    """Print ``lines`` and flush; False if the reader has gone (a broken pipe).
+
+    ``p3dx track ... | head`` must not turn a completed run into a failure: a broken pipe
+    is swallowed here, and the stream's descriptor is pointed at /dev/null so the final
+    flush at exit does not fail either. The caller keeps its own exit code.
+    """
+    out = sys.stdout if stream is None else stream
+    try:
+        for line in lines:
+            out.write(line + "\n")
+        out.flush()
+        return True
+    except BrokenPipeError:
+        _silence(out)
+        return False
+    except (OSError, ValueError):  # a closed or failing terminal: nothing more to say
+        return False
+
+
+def _silence(stream: IO[str]) -> None:
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, stream.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):
+        pass

@@ -3,12 +3,19 @@
 Each subcommand module in ``SUBCOMMANDS`` defines ``add_arguments(parser)`` and
 ``run(args) -> int``; heavy imports stay inside ``run`` so ``p3dx --help`` is fast.
 Exit codes: 0 success, 1 robot/link/data problem (one-line reason), 2 bad usage,
-130 interrupted by Ctrl-C (after the robot was stopped).
+130 interrupted by Ctrl-C, 143 SIGTERM (both after the robot was stopped).
+
+Every subcommand runs under a :class:`controller.loop.SignalGuard`: SIGTERM unwinds like
+Ctrl-C does (so ``with robot:`` blocks close the link: VEL 0, RVEL 0, CLOSE), and later
+signals wait until that is done. Without ``-v`` the log shows warnings and errors only, each
+as one ``p3dx: warning: ...`` line; ``-v`` (before or after the subcommand) adds times,
+logger names and tracebacks.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import os
@@ -17,6 +24,7 @@ from collections.abc import Sequence
 from types import ModuleType
 
 import p3dx
+from controller.loop import SignalGuard, Terminated
 
 # (name, module, one-line help). Order is the order `p3dx --help` lists them.
 SUBCOMMANDS: tuple[tuple[str, str, str], ...] = (
@@ -36,6 +44,39 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+class _OneLine(logging.Formatter):
+    """``p3dx: warning: MESSAGE`` on one line: no time, no logger name, no traceback."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = " ".join(record.getMessage().split())
+        if record.exc_info and record.exc_info[1] is not None:
+            exc = record.exc_info[1]
+            text += f" ({type(exc).__name__}: {' '.join(str(exc).split())})"
+        return f"p3dx: {record.levelname.lower()}: {text}"
+
+
+def _setup_logging(verbose: int) -> None:
+    level = logging.WARNING - 10 * min(verbose, 2)
+    handler = logging.StreamHandler()
+    if verbose:
+        handler.setFormatter(
+            logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
+        )
+    else:
+        handler.setFormatter(_OneLine())
+    logging.basicConfig(level=level, handlers=[handler])
+
+
+def _verbose_parent() -> _Parser:
+    """``-v`` after the subcommand too (``p3dx track -v``); counted apart, then summed."""
+    parent = _Parser(add_help=False)
+    parent.add_argument(
+        "-v", "--verbose", dest="verbose_sub", action="count", default=0,
+        help="more log output (-vv: wire hex)",
+    )
+    return parent
 
 
 def _load(module: str) -> ModuleType | None:
@@ -62,40 +103,74 @@ def build_parser() -> argparse.ArgumentParser:
         "-v", "--verbose", action="count", default=0, help="more log output (-vv: wire hex)"
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    parent = _verbose_parent()
     for name, module, help_text in SUBCOMMANDS:
         mod = _load(module)
         if mod is None:
             continue
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text, parents=[parent])
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
+
+
+def parse_args(
+    argv: Sequence[str] | None = None, parser: argparse.ArgumentParser | None = None
+) -> argparse.Namespace:
+    """Parse ``argv``; ``args.verbose`` counts ``-v`` before and after the subcommand.
+
+    Raises:
+        SystemExit: ``--help``, ``--version`` or a usage error (one line, code 2).
+    """
+    args = (parser or build_parser()).parse_args(argv)
+    args.verbose = int(args.verbose or 0) + int(getattr(args, "verbose_sub", 0) or 0)
+    return args
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``p3dx`` with ``argv`` (default ``sys.argv[1:]``); return the exit code."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args = parse_args(argv, parser)
     except SystemExit as exc:  # --help, --version, usage errors
         return int(exc.code or 0)
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
-    level = logging.WARNING - 10 * min(args.verbose, 2)
-    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    _setup_logging(args.verbose)
+    with SignalGuard() as guard:
+        code = _run_command(args)
+        if guard.exit_code is not None and code == 0:
+            code = guard.exit_code  # a signal deferred during a subcommand's shutdown
+    return code
+
+
+def _run_command(args: argparse.Namespace) -> int:
+    """``args._run(args)``, with signals, broken pipes and library errors as one line."""
+    name = f"p3dx {args.command}"
     try:
         return int(args._run(args))
     except KeyboardInterrupt:
-        print("p3dx: interrupted", file=sys.stderr)
+        _say(f"{name}: interrupted (Ctrl-C)")
         return 130
+    except Terminated:
+        _say(f"{name}: terminated (SIGTERM)")
+        return 143
     except BrokenPipeError:  # `p3dx ... | head`: the reader left; say nothing more
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
         return 1
     except p3dx.P3dxError as exc:
-        print(f"p3dx {args.command}: error: {exc}", file=sys.stderr)
+        _say(f"{name}: error: {' '.join(str(exc).split())}")
         return 1
+
+
+def _say(line: str) -> None:
+    with contextlib.suppress(OSError, ValueError):
+        print(line, file=sys.stderr)
 
 
 if __name__ == "__main__":

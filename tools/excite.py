@@ -37,7 +37,14 @@ from typing import Any
 import numpy as np
 
 from controller.laws import TrackerOutput
-from controller.loop import ControlLoop, CycleRow, RunResult, StateLike, Terminated, sigterm_raises
+from controller.loop import (
+    ControlLoop,
+    CycleRow,
+    RunResult,
+    SignalGuard,
+    StateLike,
+    Terminated,
+)
 from p3dx.errors import P3dxError
 from tools._common import (
     EMULATOR_OPTIONS,
@@ -53,7 +60,9 @@ from tools._common import (
     UsageError,
     add_options,
     client_clock,
+    emit,
     error_line,
+    loop_logs_quiet,
     resolve,
     run_dir,
     start_emulator,
@@ -435,7 +444,7 @@ EXCITE_OPTIONS: tuple[Option, ...] = (
            "run length, s", metavar="S"),
     Option("seed", ("--seed",), to_int(lo=0), 0,
            "seed of the random step levels", metavar="N"),
-    Option("stale", ("--stale",), _POS, 0.5,
+    Option("stale", ("--stale",), to_float(lo=0.15, hi=10.0), 0.5,
            "stop and report when no SIP arrives for this long, s", metavar="S"),
     Option("out", ("--out",), to_str, None,
            "run directory (default: runs/<YYYYmmdd-HHMMSS>-excite/)", metavar="DIR"),
@@ -557,12 +566,21 @@ def run_excite(settings: ExciteSettings, *, status: StatusLine | None = None) ->
 
     s = settings
     out = s.out or run_dir(s.runs_base, "excite")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a directory")
     try:
         runlog = RunLog(out)
     except FileExistsError as exc:
         raise UsageError(str(exc)) from None
     except OSError as exc:
         raise UsageError(f"cannot create the run directory {out}: {exc.strerror or exc}") from None
+    with SignalGuard() as guard:
+        return _excite(s, out, runlog, guard, status)
+
+
+def _excite(
+    s: ExciteSettings, out: Path, runlog: Any, guard: SignalGuard, status: StatusLine | None
+) -> ExciteResult:
     described = s.describe()
     loop_result: RunResult | None = None
     law: ExciteLaw | None = None
@@ -583,7 +601,6 @@ def run_excite(settings: ExciteSettings, *, status: StatusLine | None = None) ->
     with ExitStack() as stack:
         stack.callback(runlog.close)
         try:
-            stack.enter_context(sigterm_raises())
             link = s.link
             url = link.port
             if link.builtin:
@@ -607,19 +624,24 @@ def run_excite(settings: ExciteSettings, *, status: StatusLine | None = None) ->
             law = plan(s, decel=decel, accel=accel, rot_accel=racc, port=port)
             robot.enable_motors()
             loop = ControlLoop(port, law, law, duration_s=s.duration_s, stale_s=s.stale_s,
-                               on_cycle=cycle)
+                               on_cycle=cycle, signals=guard)
             described["loop"] = loop.settings()
             loop_result = loop.run()
             code, message = loop_result.exit_code, loop_result.detail
         except KeyboardInterrupt:
+            guard.hold()
             code, message = EXIT_SIGINT, "interrupted (Ctrl-C) before the run started"
         except Terminated:
+            guard.hold()
             code, message = EXIT_SIGTERM, "terminated (SIGTERM) before the run started"
         except P3dxError as exc:
+            guard.hold()
             code, message = EXIT_FAILURE, " ".join(str(exc).split())
         except OSError as exc:
+            guard.hold()
             code, message = EXIT_FAILURE, f"{type(exc).__name__}: {exc}"
         finally:
+            guard.hold()  # from here on, signals wait until the robot is closed
             if robot is not None:
                 _close_quietly(robot)
                 try:
@@ -632,6 +654,10 @@ def run_excite(settings: ExciteSettings, *, status: StatusLine | None = None) ->
     if law is not None:
         extra["excite"] = _box_report(runlog.rows, law)
     extra["wall_time_s"] = round(time.monotonic() - t_wall, 3)
+    first = guard.describe_first()
+    if first is not None and code == EXIT_OK and guard.exit_code is not None:
+        # a Ctrl-C / SIGTERM while stopping a completed run: reported once all is closed
+        code, message = guard.exit_code, f"{message}, then {first} while stopping"
     extra["exit_code"] = code
     if loop_result is None:
         extra["exit"] = {"reason": message, "kind": "NOT_STARTED", "code": code,
@@ -640,14 +666,18 @@ def run_excite(settings: ExciteSettings, *, status: StatusLine | None = None) ->
     try:
         runlog.write_summary(loop_result, described, extra=extra)
         summary = json.loads(runlog.summary_path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        log.error("summary.json not written: %s", exc)
+    except (OSError, ValueError) as exc:
+        text = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        if code == EXIT_OK:
+            code, message = EXIT_FAILURE, f"{message}, but summary.json was not written: {text}"
+        else:
+            message = f"{message}; summary.json not written either: {text}"
     return ExciteResult(code, message, out, summary, loop_result)
 
 
 def _close_quietly(robot: Any) -> None:
-    # A second Ctrl-C while closing must not skip the CLOSE: retry once.
-    for _ in range(2):
+    # Under the SignalGuard no signal breaks in; an interrupt that does anyway is retried.
+    for _ in range(3):
         try:
             robot.close()
             return
@@ -672,7 +702,7 @@ def run(args: argparse.Namespace) -> int:
         return error_line(COMMAND, str(exc), EXIT_USAGE)
     status = StatusLine()
     try:
-        with status:
+        with status, loop_logs_quiet(getattr(args, "verbose", 0)):
             result = run_excite(settings, status=status)
     except UsageError as exc:
         return error_line(COMMAND, str(exc), EXIT_USAGE)
@@ -685,12 +715,12 @@ def run(args: argparse.Namespace) -> int:
         line += (f"; stayed within ±{max(box['max_abs_local_x_m'], box['max_abs_local_y_m']):.2f}"
                  f" m of the start (box ±{settings.box_m / 2:g} m), "
                  f"{box['returns_to_centre']} returns to the centre")
-    print(line)
+    lines = [line]
     if result.out_dir is not None:
-        print(f"files: {result.out_dir}/  (next: p3dx identify {result.out_dir})")
-    sys.stdout.flush()
+        lines.append(f"files: {result.out_dir}/  (next: p3dx identify {result.out_dir})")
+    emit(lines)  # a reader that went away does not change the run's outcome
     if result.exit_code != EXIT_OK:
-        print(f"p3dx {COMMAND}: {result.message}", file=sys.stderr)
+        emit([f"p3dx {COMMAND}: {result.message}"], sys.stderr)
     return result.exit_code
 
 

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from controller.loop import Terminated
 from tools._common import (
     EMULATOR_OPTIONS,
     EXIT_FAILURE,
@@ -230,6 +231,8 @@ def run_experiments(
         ))  # fmt: skip
         if result.exit_code == EXIT_SIGINT:
             raise KeyboardInterrupt
+        if result.exit_code == EXIT_SIGTERM:  # the robot is stopped; run no further experiment
+            raise Terminated
     if progress is not None:
         progress.update("drawing figures..." if figures else "", force=True)
     dynamics = str(values.get("dynamics") or "laser")

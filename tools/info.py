@@ -1,7 +1,9 @@
 """``p3dx info``: connect, print identity, CONFIG limits, battery, flags and a few SIPs.
 
 The motors are never enabled. Exit 0 on success, 1 on a robot/link problem (one-line
-reason, printed by tools.cli), 2 on bad usage.
+reason, printed by tools.cli), 2 on bad usage, 130 / 143 on Ctrl-C / SIGTERM (tools.cli
+turns SIGTERM into an exception, so the ``with robot:`` block still sends VEL 0, RVEL 0,
+CLOSE before the process ends).
 """
 
 from __future__ import annotations
@@ -28,6 +30,15 @@ def _switch_arg(text: str) -> int | None:
     return rate
 
 
+def _port(text: str) -> str:
+    from tools._common import to_port
+
+    try:
+        return to_port(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _positive(text: str) -> float:
     try:
         v = float(text)
@@ -51,7 +62,7 @@ def _count(text: str) -> int:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``p3dx info``."""
     parser.add_argument(
-        "--port", required=True, metavar="URL",
+        "--port", required=True, metavar="URL", type=_port,
         help="robot port: /dev/ttyUSB0, a pty, socket://127.0.0.1:8101, rfc2217://host:port",
     )
     parser.add_argument(

@@ -5,8 +5,12 @@ and driven through the same serial code path as a robot. The core is :func:`run_
 which ``p3dx experiments`` calls for its runs; :func:`run` is the thin CLI around it.
 
 Every way out stops the robot first (VEL 0, RVEL 0; then CLOSE as the link closes), and
-the run log is flushed every cycle. Exit codes: 0 completed; 1 robot or link failure (one
-line: "link lost ...", "e-stop pressed ..."); 2 bad usage; 130 Ctrl-C; 143 SIGTERM.
+the run log is flushed every cycle. After the motors are enabled the odometry is reset
+(SETO), so every run starts at (0, 0, 0) as in the paper. The first Ctrl-C / SIGTERM ends
+the run; later ones are deferred until the robot is closed and summary.json is written.
+Exit codes: 0 completed; 1 robot or link failure, or a log.csv / summary.json that cannot be
+written (one line: "link lost ...", "e-stop pressed ...", "cannot write ..."); 2 bad usage;
+130 Ctrl-C; 143 SIGTERM (also when the signal came while a completed run was stopping).
 """
 
 from __future__ import annotations
@@ -17,20 +21,21 @@ import logging
 import math
 import sys
 import time
-from collections.abc import Callable, Iterator, Mapping
-from contextlib import ExitStack, contextmanager
+from collections.abc import Callable, Mapping
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from controller.fuzzy import GainDesignError
 from controller.loop import (
+    DEFAULT_LOW_BATTERY_V,
     ControlLoop,
     CycleRow,
     ExitReason,
     RunResult,
+    SignalGuard,
     Terminated,
-    sigterm_raises,
 )
 from controller.trajectories import Trajectory, TrajectoryFileError, by_name
 from p3dx.errors import P3dxError
@@ -38,6 +43,8 @@ from tools._common import (
     EMULATOR_OPTIONS,
     EXIT_FAILURE,
     EXIT_OK,
+    EXIT_SIGINT,
+    EXIT_SIGTERM,
     EXIT_USAGE,
     LINK_OPTIONS,
     LinkSettings,
@@ -46,7 +53,9 @@ from tools._common import (
     UsageError,
     add_options,
     client_clock,
+    emit,
     error_line,
+    loop_logs_quiet,
     resolve,
     run_dir,
     start_emulator,
@@ -74,6 +83,10 @@ def to_trajectory(value: object) -> str:
 
 
 _POS = to_float(lo=0.0, lo_open=True)
+#: Ranges (SI): a P3-DX tops out near 1.2 m/s; a day is the longest run; the point of
+#: interest sits within a metre of the axle.
+_SPEED = to_float(lo=0.0, hi=2.0, lo_open=True)
+_GAIN = to_float(lo=0.0, hi=100.0, lo_open=True)
 
 #: The options of ``p3dx track`` (after the link and emulator options).
 TRACK_OPTIONS: tuple[Option, ...] = (
@@ -83,27 +96,28 @@ TRACK_OPTIONS: tuple[Option, ...] = (
     Option("trajectory", ("--trajectory",), to_trajectory, "eight",
            "positioning (to 2,3 m), line (0.2 t, 1), eight (sin 0.3t, cos 0.15t - 1) or a "
            "CSV file of t,x,y[,xdot,ydot]", metavar="NAME|FILE.csv"),
-    Option("duration", ("--duration",), _POS, None,
+    Option("duration", ("--duration",), to_float(lo=0.0, hi=86400.0, lo_open=True), None,
            "run length in s (default: 40 positioning, 30 line, 42 eight, a file's last time)",
            metavar="S"),
-    Option("a", ("--a",), _POS, 0.15,
+    Option("a", ("--a",), to_float(lo=0.0, hi=1.0, lo_open=True), 0.15,
            "distance of the point of interest ahead of the axle, m", metavar="M"),
-    Option("tv_max", ("--tv-max",), _POS, 0.3,
+    Option("tv_max", ("--tv-max",), _SPEED, 0.3,
            "TVmax: the trajectory's per-axis speed limit, m/s", metavar="M_S"),
-    Option("rv_max", ("--rv-max",), _POS, 0.4,
+    Option("rv_max", ("--rv-max",), _SPEED, 0.4,
            "RVmax: the point of interest's per-axis limit when tracking, m/s", metavar="M_S"),
-    Option("v_pos", ("--v-pos",), _POS, 0.3,
+    Option("v_pos", ("--v-pos",), _SPEED, 0.3,
            "Vpos: the point of interest's per-axis limit when positioning, m/s",
            metavar="M_S"),
-    Option("eta", ("--eta",), to_floats(3, lo_open=0.0), (0.025, 0.3, 20.0),
+    Option("eta", ("--eta",), to_floats(3, lo_open=0.0, hi=100.0), (0.025, 0.3, 20.0),
            "fuzzy error breakpoints eta1,eta2,eta3 in m (increasing)", metavar="E1,E2,E3"),
-    Option("a1", ("--a1",), _POS, 2.0,
+    Option("a1", ("--a1",), _GAIN, 2.0,
            "fuzzy rule-1 gain a1, 1/s (at most Vpos/eta1)", metavar="G"),
-    Option("tanh_k", ("--tanh-k",), _POS, 2.0, "tanh law gain k, 1/s", metavar="K"),
-    Option("tanh_l", ("--tanh-l",), _POS, None,
+    Option("tanh_k", ("--tanh-k",), _GAIN, 2.0, "tanh law gain k, 1/s", metavar="K"),
+    Option("tanh_l", ("--tanh-l",), _SPEED, None,
            "tanh law saturation l, m/s (default: RVmax - TVmax)", metavar="L"),
-    Option("stale", ("--stale",), _POS, 0.5,
-           "stop and report when no SIP arrives for this long, s", metavar="S"),
+    Option("stale", ("--stale",), to_float(lo=0.15, hi=10.0), 0.5,
+           "stop and report when no SIP arrives for this long (by the wall clock or the "
+           "robot's), s", metavar="S"),
     Option("out", ("--out",), to_str, None,
            "run directory (default: runs/<YYYYmmdd-HHMMSS>-<trajectory>-<controller>/)",
            metavar="DIR"),
@@ -111,6 +125,9 @@ TRACK_OPTIONS: tuple[Option, ...] = (
            "write capture.jsonl, every packet on the wire", switch=True),
     Option("force", ("--force",), to_bool, False,
            "run a trajectory faster than TVmax per axis anyway", switch=True),
+    Option("reset_odometry", ("--reset-odometry",), to_bool, True,
+           "SETO before the run, so the robot starts at (0, 0, 0) as in the paper",
+           switch=True),
 )  # fmt: skip
 
 ALL_OPTIONS: tuple[Option, ...] = (*LINK_OPTIONS, *EMULATOR_OPTIONS, *TRACK_OPTIONS)
@@ -144,6 +161,7 @@ class TrackSettings:
     record: bool = True
     force: bool = False
     overwrite: bool = False
+    reset_odometry: bool = True
 
     def describe(self) -> dict[str, object]:
         """JSON-ready, for summary.json and the capture header."""
@@ -164,6 +182,7 @@ class TrackSettings:
             "stale_s": self.stale_s,
             "record": self.record,
             "force": self.force,
+            "reset_odometry": self.reset_odometry,
         }
 
 
@@ -209,6 +228,7 @@ def settings_from_args(
         out=Path(v["out"]) if v["out"] else None,
         record=v["record"],
         force=v["force"],
+        reset_odometry=v["reset_odometry"],
     )
 
 
@@ -232,6 +252,7 @@ def prepare(settings: TrackSettings) -> TrackPlan:
     from controller.laws import FuzzyTracker, TanhTracker
 
     s = settings
+    _check_ranges(s)
     try:
         trajectory = by_name(s.trajectory)
     except (TrajectoryFileError, ValueError) as exc:
@@ -268,6 +289,26 @@ def prepare(settings: TrackSettings) -> TrackPlan:
     return TrackPlan(trajectory, tracker, float(duration))
 
 
+def _check_ranges(s: TrackSettings) -> None:
+    """Each number within its option's range (settings built in code skip argparse).
+
+    Raises:
+        UsageError: names the option and the range.
+    """
+    by_key = {o.key: o for o in TRACK_OPTIONS}
+    values = {"duration": s.duration_s, "a": s.a, "tv_max": s.tv_max, "rv_max": s.rv_max,
+              "v_pos": s.v_pos, "eta": s.eta, "a1": s.a1, "tanh_k": s.tanh_k,
+              "tanh_l": s.tanh_l, "stale": s.stale_s}  # fmt: skip
+    for key, value in values.items():
+        if value is None:
+            continue
+        opt = by_key[key]
+        try:
+            opt.convert(value)
+        except ValueError as exc:
+            raise UsageError(f"{opt.flags[0]}: {exc}") from None
+
+
 def _status_text(row: CycleRow) -> str:
     return (
         f"t {row.t_s:6.1f} s | x {row.x_m:+6.3f} y {row.y_m:+6.3f} m "
@@ -297,8 +338,13 @@ def run_track(
     """One tracking run: connect (or start the built-in emulator), drive, write the files.
 
     Writes ``log.csv`` (flushed every cycle), ``capture.jsonl`` (with ``record``) and
-    ``summary.json`` into the run directory, also when the run fails. Ctrl-C and SIGTERM
-    (in the main thread) stop the robot and give exit codes 130 and 143.
+    ``summary.json`` into the run directory, also when the run fails. After the motors are
+    enabled the odometry is reset (SETO), so the run starts at (0, 0, 0) as in the paper.
+
+    Signals (main thread only): the first Ctrl-C or SIGTERM stops the robot and ends the
+    run (exit 130 / 143); every later one is only recorded until the robot is closed
+    (VEL 0, RVEL 0, CLOSE) and summary.json is written, so the shutdown always completes.
+    A signal during the shutdown of a completed run still gives 130 / 143.
 
     Args:
         settings: what to run.
@@ -306,33 +352,75 @@ def run_track(
         on_cycle: also called with each logged row (e.g. a progress display).
 
     Returns:
-        A :class:`TrackResult`; robot and link failures are reported in it, not raised.
+        A :class:`TrackResult`; robot and link failures, a log.csv or summary.json that
+        cannot be written (exit 1) are reported in it, not raised.
 
     Raises:
-        UsageError: bad settings, or the run directory already holds a log.csv.
+        UsageError: bad settings, or the run directory already holds a log.csv or cannot
+            be made.
+        KeyboardInterrupt, Terminated: a signal before the robot was connected to.
     """
+    plan = prepare(settings)
+    with SignalGuard() as guard:
+        out = settings.out or run_dir(settings.runs_base, plan.trajectory.name,
+                                      settings.controller)  # fmt: skip
+        runlog = _open_runlog(out, settings.overwrite)
+        return _drive(settings, plan, out, runlog, guard, status, on_cycle)
+
+
+def _open_runlog(out: Path, overwrite: bool) -> Any:
+    """The run's :class:`RunLog` in ``out``; every failure a one-line UsageError."""
     from controller.runlog import RunLog
 
-    plan = prepare(settings)
-    traj_name = plan.trajectory.name
-    out = settings.out or run_dir(settings.runs_base, traj_name, settings.controller)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a directory")
     try:
-        runlog = RunLog(out, overwrite=settings.overwrite)
+        return RunLog(out, overwrite=overwrite)
     except FileExistsError as exc:
-        raise UsageError(str(exc)) from None
+        if out.is_dir():
+            raise UsageError(str(exc)) from None
+        raise UsageError(f"cannot create the run directory {out}: a parent is a file") from None
     except OSError as exc:
-        raise UsageError(f"cannot create the run directory {out}: {exc.strerror or exc}") from None
+        raise UsageError(f"cannot create the run log in {out}: {_os_text(exc)}") from None
 
+
+def _os_text(exc: BaseException) -> str:
+    """``No space left on device`` rather than ``[Errno 28] No space left on device: 'x'``."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _drive(
+    settings: TrackSettings,
+    plan: TrackPlan,
+    out: Path,
+    runlog: Any,
+    guard: SignalGuard,
+    status: StatusLine | None,
+    on_cycle: Callable[[CycleRow], object] | None,
+) -> TrackResult:
     described = settings.describe()
     described["trajectory_params"] = plan.trajectory.describe()
     described["duration_s"] = plan.duration_s
+    log_errors: list[BaseException] = []
 
     def cycle(row: CycleRow) -> None:
-        runlog.write(row)
+        try:
+            runlog.write(row)
+        except OSError as exc:  # disk full, file too large: the loop stops the robot
+            log_errors.append(exc)
+            raise
         if status is not None:
             status.update(_status_text(row))
         if on_cycle is not None:
             on_cycle(row)
+
+    def close_runlog() -> None:
+        try:
+            runlog.close()
+        except OSError as exc:
+            log_errors.append(exc)
 
     loop_result: RunResult | None = None
     early: RunResult | None = None
@@ -344,78 +432,169 @@ def run_track(
     handle: Any = None
     robot: Any = None
     t_wall = time.monotonic()
-    with ExitStack() as stack:
-        stack.callback(runlog.close)
-        try:
-            stack.enter_context(sigterm_raises())
-            link = settings.link
-            if link.port is None:
-                handle = stack.enter_context(start_emulator(link))
-                url: str = handle.url
-            else:
-                url = link.port
-            import p3dx
+    try:
+        with ExitStack() as stack:
+            stack.callback(close_runlog)
+            try:
+                link = settings.link
+                if link.port is None:
+                    handle = stack.enter_context(start_emulator(link))
+                    url: str = handle.url
+                else:
+                    url = link.port
+                import p3dx
 
-            capture = out / "capture.jsonl" if settings.record else None
-            robot = p3dx.connect(
-                url,
-                baud=link.baud,
-                switch_baud=link.switch_baud,
-                clock=client_clock(link, handle),
-                # the client's own silence limit must not cut in before --stale does
-                link_timeout_s=max(2.0, settings.stale_s + 0.5),
-                capture=capture,
-                capture_settings={"p3dx_track": described},
-            )
-            stack.enter_context(robot)
-            if capture is not None:
-                files["capture"] = "capture.jsonl"
-            extra["identity"] = _identity(robot)
-            extra["baud_in_use"] = robot.baud
-            robot.enable_motors()
-            loop = ControlLoop(
-                robot,
-                plan.tracker,
-                plan.trajectory,
-                duration_s=plan.duration_s,
-                stale_s=settings.stale_s,
-                on_cycle=cycle,
-            )
-            described["loop"] = loop.settings()
-            loop_result = loop.run()
-            code = loop_result.exit_code
-            message = loop_result.detail
-            if link.lockstep:
-                _settle(robot)
-        except (KeyboardInterrupt, Terminated, Exception) as exc:
-            if not isinstance(exc, P3dxError | OSError | KeyboardInterrupt | Terminated):
-                log.debug("unexpected error in p3dx track", exc_info=True)
-            if loop_result is None:
-                early = _not_started(exc)
-                code, message = early.exit_code, early.detail
-            else:  # after the loop (settling, closing): the run's own outcome stands
-                log.debug("after the run: %r", exc)
-        finally:
-            if robot is not None:
-                _close_quietly(robot)
-                try:
-                    stats = robot.stats.as_dict()
-                    extra["robot_stats"] = stats
-                    extra["baud_in_use"] = robot.baud
-                    faults.extend(_faults_from_stats(stats))
-                except Exception as exc:  # the stats are a nicety; never mask the reason
-                    log.debug("no robot stats: %s", exc)
+                capture = out / "capture.jsonl" if settings.record else None
+                robot = p3dx.connect(
+                    url,
+                    baud=link.baud,
+                    switch_baud=link.switch_baud,
+                    clock=client_clock(link, handle),
+                    # the client's own silence limit must not cut in before --stale does
+                    link_timeout_s=max(2.0, settings.stale_s + 0.5),
+                    capture=capture,
+                    capture_settings={"p3dx_track": described},
+                )
+                stack.enter_context(robot)
+                if capture is not None:
+                    files["capture"] = "capture.jsonl"
+                extra["identity"] = _identity(robot)
+                extra["baud_in_use"] = robot.baud
+                start = robot.enable_motors()
+                extra["odometry_reset"] = None
+                if settings.reset_odometry:
+                    zero = robot.reset_odometry()
+                    extra["odometry_reset"] = {
+                        "command": "SETO",
+                        "pose_before_m_rad": [start.x_m, start.y_m, start.theta_rad],
+                        "pose_after_m_rad": [zero.x_m, zero.y_m, zero.theta_rad],
+                    }
+                loop = ControlLoop(
+                    robot,
+                    plan.tracker,
+                    plan.trajectory,
+                    duration_s=plan.duration_s,
+                    stale_s=settings.stale_s,
+                    on_cycle=cycle,
+                    low_battery_v=_low_battery_v(robot),
+                    signals=guard,
+                )
+                described["loop"] = loop.settings()
+                loop_result = loop.run()
+                code = loop_result.exit_code
+                message = loop_result.detail
+                if link.lockstep:
+                    _settle(robot)
+            except (KeyboardInterrupt, Terminated, Exception) as exc:
+                guard.hold()  # from here on, the shutdown must run to its end
+                if not isinstance(exc, P3dxError | OSError | KeyboardInterrupt | Terminated):
+                    log.debug("unexpected error in p3dx track", exc_info=True)
+                if loop_result is None:
+                    early = _not_started(exc)
+                    code, message = early.exit_code, early.detail
+                else:  # after the loop (settling, closing): the run's own outcome stands
+                    log.debug("after the run: %r", exc)
+            finally:
+                guard.hold()
+                if robot is not None:
+                    _close_quietly(robot)
+                    try:
+                        stats = robot.stats.as_dict()
+                        extra["robot_stats"] = stats
+                        extra["baud_in_use"] = robot.baud
+                        faults.extend(_faults_from_stats(stats))
+                    except Exception as exc:  # the stats are a nicety; never mask the reason
+                        log.debug("no robot stats: %s", exc)
+    except Exception as exc:  # closing the emulator failed: the run's outcome stands
+        log.debug("closing after the run: %r", exc)
     if handle is not None:
         extra["emulator"] = _emulator_report(settings.link, handle)
-    extra["wall_time_s"] = round(time.monotonic() - t_wall, 3)
-    extra["exit_code"] = code
+    result = loop_result or early
+    if log_errors:
+        text = _os_text(log_errors[0])
+        code = EXIT_FAILURE
+        message = (f"cannot write {out / 'log.csv'}: {text} (the robot was stopped; "
+                   f"{len(runlog.rows)} cycles logged)")  # fmt: skip
+        result = _with_detail(loop_result, message) if loop_result is not None else None
+        if result is None or result.exception is not log_errors[0]:
+            faults.append(f"log.csv write failed: {text}")
     summary: dict[str, Any] | None = None
-    try:
-        runlog.write_summary(loop_result or early, described, faults=faults, extra=extra)
-        summary = json.loads(runlog.summary_path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        log.error("summary.json not written: %s", exc)
+    for _attempt in (1, 2):
+        signalled = guard.first is not None
+        code, message, result = _after_signals(guard, code, message, result, faults)
+        extra["wall_time_s"] = round(time.monotonic() - t_wall, 3)
+        extra["exit_code"] = code
+        if guard.deferred:
+            extra["signals_deferred"] = [_signal_name(n) for n in guard.deferred]
+        try:
+            runlog.write_summary(result, described, faults=faults, extra=extra)
+            summary = json.loads(runlog.summary_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            summary = None
+            text = _os_text(exc)
+            if code == EXIT_OK:
+                code, message = EXIT_FAILURE, f"{message}, but summary.json was not written: {text}"
+            else:
+                message = f"{message}; summary.json not written either: {text}"
+            break
+        if signalled or guard.first is None:
+            break  # else a signal came while writing: it changes the outcome, write again
     return TrackResult(code, message, out, summary, loop_result)
+
+
+def _after_signals(
+    guard: SignalGuard,
+    code: int,
+    message: str,
+    result: RunResult | None,
+    faults: list[str],
+) -> tuple[int, str, RunResult | None]:
+    """A signal during the shutdown of a completed run makes it 130 / 143 (after close)."""
+    import dataclasses
+
+    what = guard.describe_first()
+    if what is None or guard.exit_code is None:
+        return code, message, result
+    note = f"{what} while stopping"
+    if code == EXIT_OK:
+        code = guard.exit_code
+        message = f"{message}, then {note}"
+        if result is not None:
+            kind = ExitReason.INTERRUPTED if code == EXIT_SIGINT else ExitReason.TERMINATED
+            result = dataclasses.replace(
+                result, exit=kind, reason=kind.value, detail=message,
+                faults_seen=(*result.faults_seen, note),
+            )  # fmt: skip
+    elif guard.raised is None and note not in faults:
+        faults.append(note)  # a failure stands: its exit code says more than the signal
+    return code, message, result
+
+
+def _with_detail(result: RunResult, detail: str) -> RunResult:
+    """``result`` with a clearer exit detail (also in its faults_seen entry)."""
+    import dataclasses
+
+    old = result.detail
+    faults = tuple(detail + f[len(old):] if f.startswith(old) else f for f in result.faults_seen)
+    return dataclasses.replace(result, detail=detail, faults_seen=faults)
+
+
+def _signal_name(signum: int) -> str:
+    import signal
+
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return str(signum)
+
+
+def _low_battery_v(robot: Any) -> float:
+    """The robot's LowBattery alarm (CONFIG, V), or 11 V without one."""
+    cfg = robot.config
+    low = getattr(cfg, "low_battery_decivolts", None) if cfg is not None else None
+    if isinstance(low, int) and low > 0:
+        return low / 10.0
+    return DEFAULT_LOW_BATTERY_V
 
 
 def _not_started(exc: BaseException) -> RunResult:
@@ -457,13 +636,14 @@ def _settle(robot: Any) -> None:
 
 
 def _close_quietly(robot: Any) -> None:
-    # A second Ctrl-C while closing must not skip the CLOSE: retry once.
-    for _ in range(2):
+    """Close the robot (VEL 0, RVEL 0, CLOSE). Under the :class:`SignalGuard` no signal
+    breaks in; an interrupt that does anyway (a handler of the caller's) is retried."""
+    for _ in range(3):
         try:
             robot.close()
             return
-        except (KeyboardInterrupt, Terminated):
-            continue
+        except (KeyboardInterrupt, Terminated) as exc:
+            log.debug("close interrupted (%r): closing again", exc)
         except Exception as exc:
             log.debug("close: %s", exc)
             return
@@ -513,6 +693,9 @@ def _summary_lines(result: TrackResult, settings: TrackSettings) -> list[str]:
     lost = s.get("lost_sips")
     if lost:
         head += f"; {lost} SIPs lost"
+    shown = _faults_to_show(s.get("faults_seen"), result.message)
+    if shown:
+        head += "; faults: " + ", ".join(shown)
     lines.append(head)
     if result.out_dir is not None:
         names = ", ".join(sorted(p.name for p in result.out_dir.iterdir() if p.is_file()))
@@ -520,21 +703,19 @@ def _summary_lines(result: TrackResult, settings: TrackSettings) -> list[str]:
     return lines
 
 
-@contextmanager
-def _loop_logs_quiet(verbose: int) -> Iterator[None]:
-    """Without ``-v``, the loop's own report of why it stopped is left out of stderr.
-
-    ``run`` prints that reason as its one line; the loop's log record would be a second
-    line (and, for an unexpected error, a traceback). ``-v`` shows them again.
-    """
-    logger = logging.getLogger("controller.loop")
-    old = logger.level
-    if not verbose:
-        logger.setLevel(logging.CRITICAL)
-    try:
-        yield
-    finally:
-        logger.setLevel(old)
+def _faults_to_show(faults: object, message: str) -> list[str]:
+    """The faults worth the summary line: not the exit reason again, not the lost SIPs."""
+    if not isinstance(faults, list):
+        return []
+    out = []
+    for f in faults:
+        if not isinstance(f, str) or "SIPs lost" in f:
+            continue
+        base = f.rsplit(" (t=", 1)[0]
+        if base and base in message:
+            continue
+        out.append(f)
+    return out
 
 
 # --- the CLI ---------------------------------------------------------------------------------
@@ -552,18 +733,21 @@ def run(args: argparse.Namespace) -> int:
         return error_line(COMMAND, str(exc), EXIT_USAGE)
     status = StatusLine()
     try:
-        with status, _loop_logs_quiet(getattr(args, "verbose", 0)):
+        with status, loop_logs_quiet(getattr(args, "verbose", 0)):
             result = run_track(settings, status=status)
     except UsageError as exc:
         return error_line(COMMAND, str(exc), EXIT_USAGE)
+    except KeyboardInterrupt:  # before the robot was reached: nothing to stop
+        return error_line(COMMAND, "interrupted (Ctrl-C) before the run started", EXIT_SIGINT)
+    except Terminated:
+        return error_line(COMMAND, "terminated (SIGTERM) before the run started", EXIT_SIGTERM)
     except Exception as exc:  # a bug: still one line, the details in the debug log
         log.debug("p3dx track failed", exc_info=True)
         return error_line(COMMAND, f"internal error: {type(exc).__name__}: {exc}", EXIT_FAILURE)
-    for line in _summary_lines(result, settings):
-        print(line)
-    sys.stdout.flush()
+    # a reader that went away (`p3dx track ... | head`) does not change the run's outcome
+    emit(_summary_lines(result, settings))
     if result.exit_code != EXIT_OK:
-        print(f"p3dx {COMMAND}: {result.message}", file=sys.stderr)
+        emit([f"p3dx {COMMAND}: {result.message}"], sys.stderr)
     return result.exit_code
 
 

@@ -23,12 +23,17 @@ Serial-line realism on a pty (issue 8): the emulator keeps its own fd of the sla
 reads the termios speed the client set (pyserial's ``baudrate``) with ``tcgetattr``. When
 ``check_baud`` is on and that speed differs from the robot's HOSTBAUD rate, bytes in both
 directions are lost (counted in ``baud_mismatch_bytes``), as on a real line at the wrong
-rate. With ``pace`` on (default in real time) every byte is written no earlier than 10 bit
-times after the previous one at the robot's rate, so a 16-sonar SIP (89 bytes) takes 93 ms
-at 9600 baud; a cycle whose bytes would start more than one cycle late (too much data for
-the rate) is skipped (``line_busy_cycles``). At most 2 KB wait unread on the client's side
-of a pty (a serial driver's buffer): a client that opens it after a crashed one finds a
-few stale SIPs, and later output is lost (``tx_dropped_bytes``).
+rate. A pty carries no wire time, so bytes are judged at the client's speed when this
+thread reads them, with one exception: a HOSTBAUD the client wrote at its old rate and
+then changed its rate (ARIA waits 10 ms) is still heard if this thread, held up by the
+GIL or a busy CPU, reads it only after the change (bytes up to the end of that HOSTBAUD
+are judged at the old rate, the rest at the new one). With ``pace`` on (default in real
+time) every byte is written no earlier than 10 bit times after the previous one at the
+robot's rate, so a 16-sonar SIP (89 bytes) takes 93 ms at 9600 baud; a cycle whose bytes
+would start more than one cycle late (too much data for the rate) is skipped
+(``line_busy_cycles``). At most 2 KB wait unread on the client's side of a pty (a serial
+driver's buffer): a client that opens it after a crashed one finds a few stale SIPs, and
+later output is lost (``tx_dropped_bytes``).
 
 An in-process server shares the GIL with its client; Python's 5 ms switch interval can
 then delay a tick by a few ms when the client computes. ``p3dx emulate`` in its own
@@ -56,7 +61,8 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 from p3dx.emulator.server import Emulator, Output
-from p3dx.errors import ConfigError, TransportError
+from p3dx.errors import ConfigError, ProtocolError, TransportError
+from p3dx.protocol import HEADER, Command, unframe
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +81,21 @@ _PACE_WAKE_S = 0.0005  # paced writes at most every 0.5 ms (several bytes each a
 Tap = Callable[[str, float, bytes], None]
 """``tap(direction, t_monotonic, data)``: ``"tx"`` right after bytes are written to the
 link, ``"rx"`` when bytes are read from it (before the emulator sees them)."""
+
+
+def _hostbaud_prefix(data: bytes) -> int:
+    """Length of the leading part of ``data`` that ends with a whole, valid HOSTBAUD packet
+    (0 when there is none): what a client sent before it changed its own line rate."""
+    end = 0
+    i = data.find(HEADER)
+    while 0 <= i <= len(data) - 3:
+        n = data[i + 2] + 3
+        if data[i + 3:i + 4] == bytes((Command.HOSTBAUD,)) and i + n <= len(data):
+            with contextlib.suppress(ProtocolError):
+                unframe(data[i:i + n])
+                end = i + n
+        i = data.find(HEADER, i + 1)
+    return end
 
 
 def _parse_clock(clock: ClockSpec) -> tuple[bool, float]:
@@ -186,6 +207,7 @@ class _Runner:
         os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
         self._was_open = emulator.is_open
+        self._rx_client_baud: int | None = None  # the client's speed at the last read
         self._wall0 = time.monotonic()
         self._sim0 = emulator.time_s
         self.thread = threading.Thread(target=self._main, name=f"p3dx-emulator-{kind}",
@@ -308,8 +330,24 @@ class _Runner:
             return
         if not data:
             return
+        client = link.client_baud() if self.check_baud else None
+        before, self._rx_client_baud = self._rx_client_baud, client
         self._tap("rx", data)
-        if not self._baud_ok():
+        if before is not None and client != before:
+            # The client changed its rate since the last read; a HOSTBAUD in these bytes
+            # went out at the old rate (the client switches after it), the rest at the new.
+            k = _hostbaud_prefix(data)
+            if k:
+                self._feed(data[:k], before)
+                data = data[k:]
+        self._feed(data, client)
+
+    def _feed(self, data: bytes, client_baud: int | None) -> None:
+        """Hand bytes the client sent at ``client_baud`` (None = unknown/TCP) to the robot,
+        or count them lost when that is not the robot's rate."""
+        if not data:
+            return
+        if client_baud is not None and client_baud != self.emulator.baud:
             self.emulator.counters.baud_mismatch_bytes += len(data)
             return
         self._sync()
