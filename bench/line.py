@@ -37,7 +37,7 @@ import math
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 # bench/controller.py (another bench) would shadow the controller package: drop bench/.
@@ -51,61 +51,11 @@ from p3dx.emulator import Emulator, serve_pty  # noqa: E402
 from p3dx.emulator.faults import FaultPlan  # noqa: E402
 from p3dx.protocol import Command, Deframer  # noqa: E402
 from p3dx.robot import Robot  # noqa: E402
-from p3dx.transport import SerialTransport, open_transport  # noqa: E402
+from p3dx.transport import TimedTransport, open_transport  # noqa: E402
 
 RATES = (9600, 38400, 115200)
 _SIP_TYPES = (0x32, 0x33)
 _CMD_BYTES = 18  # VEL + RVEL, 9 bytes each
-
-
-@dataclass
-class TimedTransport:
-    """The client's transport, with a time stamp on every read, write and rate change.
-
-    Lists are appended from the client's threads (``list.append`` is atomic) and read after
-    the session is closed.
-    """
-
-    inner: SerialTransport
-    reads: list[tuple[float, bytes]] = field(default_factory=list)
-    writes: list[tuple[float, bytes]] = field(default_factory=list)
-    rates: list[tuple[float, int]] = field(default_factory=list)
-
-    @property
-    def url(self) -> str:
-        return self.inner.url
-
-    @property
-    def is_serial(self) -> bool:
-        return self.inner.is_serial
-
-    @property
-    def baud(self) -> int:
-        return self.inner.baud
-
-    @property
-    def closed(self) -> bool:
-        return self.inner.closed
-
-    def set_baud(self, baud: int) -> None:
-        self.inner.set_baud(baud)
-        self.rates.append((time.monotonic(), baud))
-
-    def read(self, max_bytes: int, timeout_s: float) -> bytes:
-        data = self.inner.read(max_bytes, timeout_s)
-        if data:
-            self.reads.append((time.monotonic(), data))
-        return data
-
-    def write(self, data: bytes) -> None:
-        self.inner.write(data)
-        self.writes.append((time.monotonic(), data))
-
-    def reset_input(self) -> None:
-        self.inner.reset_input()
-
-    def close(self) -> None:
-        self.inner.close()
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,8 @@ import errno
 import logging
 import re
 import select
-from collections.abc import Mapping
+import time
+from collections.abc import Callable, Mapping
 from types import MappingProxyType
 from typing import Any, Protocol
 
@@ -254,6 +255,60 @@ class SerialTransport:
         return f"<SerialTransport {self._url} {state}>"
 
 
+class TimedTransport:
+    """Any :class:`Transport`, with a monotonic time stamp on every read, write and rate change.
+
+    pyserial's ``spy://`` idea as a wrapper: line measurements (wire time, latency, baud
+    switch timing) need to know *when* bytes moved, which a capture tap alone cannot say.
+    ``reads``/``writes`` hold ``(t_s, bytes)`` stamped after the call returned, ``rates``
+    ``(t_s, baud)``; they are appended from the client's threads (``list.append`` is atomic)
+    and meant to be read once the session is over.
+    """
+
+    def __init__(self, inner: Transport, *, clock: Callable[[], float] = time.monotonic) -> None:
+        self.inner = inner
+        self._clock = clock
+        self.reads: list[tuple[float, bytes]] = []
+        self.writes: list[tuple[float, bytes]] = []
+        self.rates: list[tuple[float, int]] = []
+
+    @property
+    def url(self) -> str:
+        return self.inner.url
+
+    @property
+    def is_serial(self) -> bool:
+        return self.inner.is_serial
+
+    @property
+    def baud(self) -> int:
+        return self.inner.baud
+
+    @property
+    def closed(self) -> bool:
+        return self.inner.closed
+
+    def set_baud(self, baud: int) -> None:
+        self.inner.set_baud(baud)
+        self.rates.append((self._clock(), baud))
+
+    def read(self, max_bytes: int, timeout_s: float) -> bytes:
+        data = self.inner.read(max_bytes, timeout_s)
+        if data:
+            self.reads.append((self._clock(), data))
+        return data
+
+    def write(self, data: bytes) -> None:
+        self.inner.write(data)
+        self.writes.append((self._clock(), data))
+
+    def reset_input(self) -> None:
+        self.inner.reset_input()
+
+    def close(self) -> None:
+        self.inner.close()
+
+
 def is_serial_url(url: str) -> bool:
     """True when ``url`` names a serial line (a device path or ``rfc2217://``), not TCP."""
     if "://" not in url:
@@ -308,4 +363,11 @@ def open_transport(
     return SerialTransport(port, url, is_serial=serial_line)
 
 
-__all__ = ["SUPPORTED_BAUDS", "SerialTransport", "Transport", "is_serial_url", "open_transport"]
+__all__ = [
+    "SUPPORTED_BAUDS",
+    "SerialTransport",
+    "TimedTransport",
+    "Transport",
+    "is_serial_url",
+    "open_transport",
+]

@@ -13,8 +13,6 @@ from __future__ import annotations
 import json
 import re
 import threading
-import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
@@ -25,52 +23,10 @@ from p3dx.emulator.serve import serve_pty
 from p3dx.emulator.server import Emulator
 from p3dx.protocol import Command, Deframer, decode_command
 from p3dx.robot import Robot
-from p3dx.transport import SerialTransport, open_transport
+from p3dx.transport import TimedTransport, open_transport
 from tools.cli import main
 
 pytestmark = pytest.mark.e2e
-
-
-@dataclass
-class RateLog:
-    """The client's transport, noting every rate change and every write (monotonic s)."""
-
-    inner: SerialTransport
-    rates: list[tuple[float, int]] = field(default_factory=list)
-    writes: list[tuple[float, bytes]] = field(default_factory=list)
-
-    @property
-    def url(self) -> str:
-        return self.inner.url
-
-    @property
-    def is_serial(self) -> bool:
-        return self.inner.is_serial
-
-    @property
-    def baud(self) -> int:
-        return self.inner.baud
-
-    @property
-    def closed(self) -> bool:
-        return self.inner.closed
-
-    def set_baud(self, baud: int) -> None:
-        self.inner.set_baud(baud)
-        self.rates.append((time.monotonic(), baud))
-
-    def read(self, max_bytes: int, timeout_s: float) -> bytes:
-        return self.inner.read(max_bytes, timeout_s)
-
-    def write(self, data: bytes) -> None:
-        self.writes.append((time.monotonic(), data))
-        self.inner.write(data)
-
-    def reset_input(self) -> None:
-        self.inner.reset_input()
-
-    def close(self) -> None:
-        self.inner.close()
 
 
 def test_unanswered_switch_reverts_in_budget_and_session_goes_on_paced() -> None:
@@ -87,7 +43,7 @@ def test_unanswered_switch_reverts_in_budget_and_session_goes_on_paced() -> None
     emu = Emulator(faults=FaultPlan.parse("ignore_hostbaud"))
     with serve_pty(emu, clock="real") as h:  # real time: paced by default
         h.add_tap(tap)
-        line = RateLog(open_transport(h.url, baud=9600))
+        line = TimedTransport(open_transport(h.url, baud=9600))
         client = ArcosClient(line)
         with Robot(client) as robot:
             client.connect(ConnectSettings(baud=9600, switch_baud=115200))
