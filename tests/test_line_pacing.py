@@ -32,7 +32,10 @@ COMMANDED = ("u_ref_m_s", "w_ref_rad_s", "u_cmd_m_s", "w_cmd_rad_s")
 def _run(base: Path, traj: str, ctrl: str, pace: bool) -> TrackResult:
     link = LinkSettings(lockstep=True, pace=pace, switch_baud=RATE)
     out = base / f"{traj}-{ctrl}-{'paced' if pace else 'unpaced'}"
-    return run_track(TrackSettings(link=link, trajectory=traj, controller=ctrl, out=out))
+    # Three paced runs share this process's GIL: a generous wall-clock stale limit keeps a
+    # scheduling hiccup from ending a run; lockstep results do not depend on it.
+    settings = TrackSettings(link=link, trajectory=traj, controller=ctrl, out=out, stale_s=5.0)
+    return run_track(settings)
 
 
 def _motion(capture: Path) -> list[tuple[int, int | None]]:
