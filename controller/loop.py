@@ -441,6 +441,70 @@ class RunResult:
         return self.exit.exit_code
 
 
+class LostSlots:
+    """Lost SIPs from elapsed time against SIPs received (one SIP per ``cycle_s`` slot).
+
+    The rule of ``p3dx.client.LostSips`` (the client's ``stats.sips_lost``), so the loop's
+    "SIPs lost" agrees with the client's: a late SIP followed by an on-time one is no loss,
+    a dropped SIP is one, and clock drift is none. The layering keeps controller from
+    importing p3dx, so this is a copy; tests/test_controller_lost_sips.py pins the two to
+    the same counts. Slots skipped before the last SIP wait in :attr:`unconfirmed` for a
+    later SIP to confirm them (a late SIP's on-time successor fills one instead).
+    """
+
+    __slots__ = ("_pending", "_prev_t", "_slot", "lost")
+
+    def __init__(self) -> None:
+        self._slot: float | None = None  # the schedule time of the last SIP's slot (s)
+        self._prev_t = 0.0  # when the last SIP came (s)
+        self._pending = 0  # slots skipped before the last SIP, not yet confirmed
+        self.lost = 0
+        """Confirmed lost SIPs."""
+
+    def update(self, t_s: float, cycle_s: float) -> int:
+        """Account for one SIP received at ``t_s`` (s); returns :attr:`lost`."""
+        slot = self._slot
+        prev = self._prev_t
+        self._prev_t = t_s
+        if slot is None:
+            self._slot = t_s
+            return self.lost
+        quarter = 0.25 * cycle_s
+        k = math.floor((t_s - slot) / cycle_s + 0.25)
+        if k >= 1:
+            self.lost += self._pending
+            self._pending = k - 1
+            slot += k * cycle_s
+        elif self._pending:
+            self._pending -= 1  # fills a slot its predecessor skipped: not lost after all
+        else:
+            slot = t_s  # early for the next slot: the schedule is earlier than thought
+        if abs(t_s - slot) < quarter or (k == 1 and abs(t_s - prev - cycle_s) < quarter):
+            slot = t_s
+        self._slot = slot
+        return self.lost
+
+    @property
+    def unconfirmed(self) -> int:
+        """Slots skipped before the last SIP, not (yet) confirmed lost by a later one."""
+        return self._pending
+
+
+def unconfirmed_in_run(skipped: int, last_t_s: float, duration_s: float, period_s: float) -> int:
+    """How many of the ``skipped`` slots just before the SIP at run time ``last_t_s`` (s)
+    fall inside the run, ``[0, duration_s)``: those a run's end must count as lost.
+
+    No later SIP confirms them, but the run is over: each slot of the run is either a
+    cycle or a lost SIP, so ``cycles + lost`` is the run's slot count (lockstep: exactly).
+    Slot ``j`` (1 = the one just before) is at about ``last_t_s - j * period_s``; half a
+    period of slack keeps a slot at ``duration_s`` (the SIP that ends the run) outside.
+    """
+    if skipped <= 0:
+        return 0
+    first_in = max(1, math.floor((last_t_s - duration_s + 0.5 * period_s) / period_s) + 1)
+    return max(0, skipped - first_in + 1)
+
+
 @dataclass
 class _Stats:
     cycles: int = 0
@@ -449,6 +513,8 @@ class _Stats:
     saturations: int = 0
     lost: int = 0
     gaps: int = 0
+    slots: LostSlots = field(default_factory=LostSlots)  # lost SIPs, as the client counts
+    last_t: float = 0.0  # run time of the last SIP counted (s)
     phase: str = "first SIP"
     #: SIP -> command latencies (s), in bounded memory (p50/p99 within 1 %, max exact)
     latencies: QuantileSketch = field(default_factory=QuantileSketch)
@@ -623,6 +689,11 @@ class ControlLoop:
             kind = classified
         else:
             stop_error = self._stop()  # FIRST, before anything else
+        tail = unconfirmed_in_run(st.slots.unconfirmed, st.last_t, self.duration_s,
+                                  self.period_s)  # fmt: skip
+        if tail:  # no later SIP confirms them, but they are the run's slots without a cycle
+            st.lost += tail
+            st.gaps += 1
         if kind is not ExitReason.COMPLETED:
             st.faults.append(f"{detail} (t={st.t_end:.2f} s)")
         if st.battery_low_t is not None:
@@ -741,7 +812,6 @@ class ControlLoop:
         stale = self.stale_s
         tol_v, tol_w = self.saturation_tol
         a = tracker.a
-        gap_limit = 1.5 * period
         stale_gap = stale + 1e-6  # float noise in an emulator's n * 0.1 s time stamps
         end = self.duration_s - 1e-9
         low_v = self.low_battery_v
@@ -750,6 +820,9 @@ class ControlLoop:
         max_age = self.max_sip_age_s
         mono = time.monotonic  # the clock of ``rx_mono_s`` (not the injected wall clock)
 
+        slots = st.slots
+        count = slots.update
+
         st.phase = "first SIP"
         state = robot.wait_sip(stale)
         t0 = state.t_s
@@ -757,13 +830,14 @@ class ControlLoop:
         while True:
             woke = wall()
             st.phase = "reading the state"
-            gap = state.t_s - prev_t
-            if gap > gap_limit:
-                st.lost += max(1, round(gap / period) - 1)
+            t_s = state.t_s
+            gap = t_s - prev_t
+            if count(t_s, period) != st.lost:  # a gap confirmed (by this SIP)
+                st.lost = slots.lost
                 st.gaps += 1
-            prev_t = state.t_s
-            t = state.t_s - t0
-            st.t_end = t
+            prev_t = t_s
+            t = t_s - t0
+            st.t_end = st.last_t = t
             if gap > stale_gap:
                 return ExitReason.LINK_LOST, (
                     f"link lost while waiting for SIP: no SIP for {gap:.2f} s by the robot's "
@@ -847,6 +921,7 @@ __all__ = [
     "ControlLoop",
     "CycleRow",
     "ExitReason",
+    "LostSlots",
     "RefSource",
     "RobotPort",
     "RunResult",
@@ -859,4 +934,5 @@ __all__ = [
     "signal_of",
     "sigterm_raises",
     "stall_too_long",
+    "unconfirmed_in_run",
 ]

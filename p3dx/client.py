@@ -246,7 +246,9 @@ class LostSips:
     re-anchored on a SIP within a quarter cycle of its slot, one cycle (+-1/4) after its
     predecessor, or earlier than its slot (SIPs are late, never early: the first ones were
     late), so clock drift is no loss either. A loss just before the session ends
-    (no later SIP to confirm it) is not counted.
+    (no later SIP to confirm it) is not counted in :attr:`lost`; :attr:`unconfirmed` has it.
+    ``controller.loop.LostSlots`` is the same rule for the control loop (the layering keeps
+    controller from importing p3dx; a test pins the two to the same counts).
     """
 
     __slots__ = ("_pending", "_prev_t", "_slot", "lost")
@@ -280,6 +282,11 @@ class LostSips:
             slot = t_s
         self._slot = slot
         return self.lost
+
+    @property
+    def unconfirmed(self) -> int:
+        """Slots skipped before the last SIP, not (yet) confirmed lost by a later one."""
+        return self._pending
 
 
 @dataclass(frozen=True, slots=True)

@@ -65,8 +65,9 @@ class FakeRobot:
     """Ideal unicycle integrated exactly under a zero-order hold, one SIP per period.
 
     ``faults`` maps a SIP number (0 = first) to what happens when that SIP is due: an
-    exception to raise, ``"drop"`` (it is lost: time moves on), ``"estop"``, ``"motors off"``,
-    or a callable run first. Every call and fault is appended to ``events``.
+    exception to raise, ``"drop"`` (it is lost: time moves on), ``"late"`` (stamped 60 ms
+    late, 0.6 of a cycle), ``"estop"``, ``"motors off"``, or a callable run first. Every
+    call and fault is appended to ``events``.
     """
 
     def __init__(
@@ -131,7 +132,8 @@ class FakeRobot:
         elif fault is not None:
             self.events.append(("fault", n, fault))
         x, y, psi = self.pose
-        return State(self.t, x, y, psi, self.cmd[0], self.cmd[1], 12.5, motors, estop)
+        t = self.t + 0.06 if fault == "late" else self.t
+        return State(t, x, y, psi, self.cmd[0], self.cmd[1], 12.5, motors, estop)
 
     def set_velocity(self, v_m_s: float, omega_rad_s: float, /) -> tuple[float, float]:
         v = max(-self.v_max, min(self.v_max, v_m_s))
@@ -256,6 +258,29 @@ def test_reference_time_skips_lost_sips() -> None:
     assert result.lost_sips == 3 and result.sip_gaps == 2
     assert "3 SIPs lost in 2 gaps" in result.faults_seen
     assert result.exit is ExitReason.COMPLETED
+
+
+@pytest.mark.parametrize(
+    ("faults", "lost", "gaps"),
+    [
+        ({7: "late"}, 0, 0),  # late, then its successor on time: no loss (the old rule: 1)
+        ({7: "late", 8: "late", 14: "late"}, 0, 0),
+        ({7: "late", 8: "drop"}, 1, 1),  # a late SIP and then a real drop
+        ({19: "drop"}, 1, 1),  # the run's last slot: no later SIP confirms it, still lost
+        ({18: "drop", 19: "drop"}, 2, 1),
+        ({20: "drop"}, 0, 0),  # the slot at 2.0 s is after the run (the SIP ending it)
+        ({19: "drop", 20: "drop"}, 1, 1),
+    ],
+)
+def test_lost_sips_are_elapsed_slots_without_a_sip(
+    faults: dict[object, object], lost: int, gaps: int
+) -> None:
+    """As the client counts them (``p3dx.client.LostSips``), and each slot of the run is a
+    cycle or a lost SIP, including the unconfirmed ones at its end."""
+    result = make_loop(FakeRobot(faults=faults), duration=2.0).run()
+    assert result.exit is ExitReason.COMPLETED
+    assert (result.lost_sips, result.sip_gaps) == (lost, gaps)
+    assert result.cycles + result.lost_sips == 20
 
 
 def test_overruns_and_latency_by_the_injected_wall_clock() -> None:
