@@ -205,6 +205,38 @@ def test_bad_dynamics_files_give_one_line(tmp_path: Path, text: str, needle: str
     assert needle in str(info.value) and "\n" not in str(info.value)
 
 
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ("# fit\n[dynamics]\ntheta = [1, 2, 3\nname = 'x'\n", ":4: not valid TOML: unclosed array"),
+        ("[dynamics]\nname = 'x'\n\ntheta = [1, 2, 3]\n", ":4: theta must be a list of 6 numbers"),
+        ("[dynamics]\ntheta = [0.2, 0.2, 0, -1, 0, 1]\n", ":2: theta4 must be > 0, got -1"),
+        ("[dynamics]\ntheta = [0.2, 0.2, 0, nan, 0, 1]\n", ":2: theta must be 6 finite numbers"),
+        ("x = 1\n[dynamics]\ntheta = [0.2, 0.2, 0, 1, 0, 1]\nname = 3\n", ":4: name must be"),
+        ("[dynamics]\ntheta = " + "[" * 5000 + "\n", "not valid TOML (nested too deeply)"),
+    ],
+)
+def test_a_bad_dynamics_file_names_its_line(tmp_path: Path, text: str, says: str) -> None:
+    """``FILE:LINE: reason``: the line of the TOML syntax error or of the key that is wrong."""
+    f = tmp_path / "mybot.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_dynamics(f)
+    message = str(info.value)
+    assert str(f) in message and says in message, message
+    assert message.startswith(f"{f}{says}") or not says.startswith(":"), message
+    assert "\n" not in message
+
+
+def test_a_dynamics_fifo_is_refused_at_once(tmp_path: Path) -> None:
+    import os
+
+    fifo = tmp_path / "pipe.toml"
+    os.mkfifo(fifo)
+    with pytest.raises(ConfigError, match="not a regular file"):
+        load_dynamics(fifo)
+
+
 def test_unknown_dynamics_names() -> None:
     with pytest.raises(ConfigError, match="unknown dynamics 'fast'"):
         load_dynamics("fast")

@@ -210,3 +210,26 @@ def test_load_odometry_names_files_and_errors(tmp_path: Path) -> None:
         load_odometry(tmp_path / "missing.toml")
     with pytest.raises(ConfigError):
         Emulator(odometry="bogus")
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ("[odometry]\n\nslip = 1\n", ":3: unknown key 'slip' (did you mean slip_m?)"),
+        ("[odometry]\nwheel_scale = [0, 0]\ntrack_scale = 3\n", ":3: track_scale must be > 0.5"),
+        ("[odometry]\nslip_m = 1e-7\nticks_per_mm = -1\n", ":3: ticks_per_mm must be >= 0"),
+        ("[odometry]\nheading_noise_rad_per_sqrt_m = inf\n", ":2: heading_noise_rad_per_sqrt"),
+        ("[odometry]\nwheel_scale = [0.6, 0]\n", ":2: wheel_scale must be > -0.5 and < 0.5"),
+        ("# mine\n[odometry]\nslip_m = 'x'\n", ":3: slip_m must be a number"),
+        ("[odometry\nslip_m = 0\n", ":1: not valid TOML: expected ']'"),
+    ],
+)
+def test_a_bad_odometry_file_names_its_line(tmp_path: Path, text: str, says: str) -> None:
+    """``FILE:LINE: reason``: the line of the TOML syntax error or of the key that is wrong."""
+    path = tmp_path / "odo.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_odometry(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}{says}"), message
+    assert "\n" not in message

@@ -211,6 +211,12 @@ CONFIGS: dict[str, str] = {
     "broken.toml": "seed = 1\ntv_max = [\n",
     "vpos.toml": "[track]\nv_pos = 0.9\n",
     "fast_trajectory_with_a_long_name.csv": "t,x,y\n0,0,0\n1,5,5\n",
+    "mybot.toml": "# fitted\n[dynamics]\nname = 'mybot'\ntheta = [0.2, 0.2, 0, -1, 0, 1]\n",
+    "syntax.toml": "[dynamics]\ntheta = [1, 2, 3\nname = 'x'\n",
+    "odo.toml": "[odometry]\nwheel_scale = [0, 0]\ntrack_scale = 3\n",
+    "slip.toml": "[odometry]\n\nslip = 1\n",
+    "uses_mybot.toml": "seed = 1\ndynamics = 'mybot.toml'\n",
+    "fitted_models_from_the_lab_of_a_rather_long_name/fit.toml": "[dynamics]\ntheta = [1]\n",
 }
 
 #: Usage errors found after parsing (the settings together, a config file, the emulator's
@@ -245,6 +251,19 @@ POST_PARSE: list[tuple[list[str], tuple[str, ...]]] = [
     (["identify", "--fill", "ideal", "nothing"], ("--fill ideal:", "has no parameters")),
     (["track", "--lockstep", "--controller", "tanh", "--rv-max", "0.3"],
      ("l = RVmax - TVmax = 0 m/s is not > 0",)),
+    # the TOML files behind --dynamics and --odometry: FILE:LINE and what is wrong
+    (["track", "--lockstep", "--dynamics", "mybot.toml"],
+     ("mybot.toml:4:", "theta4 must be > 0, got -1")),
+    (["emulate", "--dynamics", "syntax.toml"], ("syntax.toml:3:", "not valid TOML: unclosed")),
+    (["experiments", "--odometry", "odo.toml"],
+     ("odo.toml:3:", "track_scale must be > 0.5 and < 2")),
+    (["emulate", "--odometry", "slip.toml"],
+     ("slip.toml:3:", "unknown key 'slip' (did you mean slip_m?)")),
+    (["track", "--lockstep", "--config", "uses_mybot.toml"],
+     ("mybot.toml:4:", "theta4 must be > 0, got -1")),
+    (["excite", "--lockstep", "--dynamics",
+      "fitted_models_from_the_lab_of_a_rather_long_name/fit.toml"],
+     (".../fit.toml:2:", "theta must be a list of 6 numbers")),
 ]  # fmt: skip
 
 
@@ -258,6 +277,7 @@ def test_a_usage_error_after_parsing_is_one_line_within_80_columns(
     a bad fault plan: one line on the 80-column pty, exit 2, the option or key and the
     reason kept (what is cut is the least important part: a list's tail, the advice)."""
     for name, text in CONFIGS.items():
+        (tmp_path / name).parent.mkdir(exist_ok=True)
         (tmp_path / name).write_text(text)
     code, screen, raw = run_on_pty(argv, tmp_path, timeout_s=120)
     assert code == 2, raw
@@ -309,6 +329,25 @@ def test_usage_line_keeps_the_option_and_the_reason() -> None:
     assert "/home/" in line and "..." in line
     # control characters from the command line are escaped, never sent to the terminal
     assert "\x1b" not in usage_line("p3dx: error: ", "unrecognized arguments: --\x1b]2;x\x07")
+
+
+def test_usage_line_keeps_a_config_files_name_line_and_reason() -> None:
+    """The directory goes first, then what named the file, then a closing remark: the file's
+    name, its line and the reason stay whole (an editor jumps to ``FILE:LINE``)."""
+    from tools.term import usage_line
+
+    prefix = "p3dx experiments: error: "
+    line = usage_line(prefix, "argument --odometry: /home/user/lab/robots/o.toml:3: "
+                      "unknown key 'slip' (did you mean slip_m?)")  # fmt: skip
+    assert line == prefix + ".../o.toml:3: unknown key 'slip' (did you mean slip_m?)"
+    line = usage_line(prefix, "argument --dynamics: mybot.toml:4: theta4 must be > 0, got -1")
+    assert line == prefix + "--dynamics: mybot.toml:4: theta4 must be > 0, got -1"  # it fits
+    line = usage_line(prefix, "cfg.toml:2: dynamics: /srv/fits/mybot.toml:4: theta must be "
+                      "a list of 6 numbers")  # fmt: skip
+    assert line == prefix + ".../mybot.toml:4: theta must be a list of 6 numbers", line
+    line = usage_line(prefix, "argument --port: socket://robot.lab.example.org:8101: Name or "
+                      "service not known")  # fmt: skip
+    assert line.startswith(prefix + "--port: socket:") and len(line) <= 80, line
 
 
 def _refused_port() -> int:

@@ -555,30 +555,20 @@ def _where(path: str, at: str) -> str:
 
 
 def toml_error(where: str, text: str, exc: tomllib.TOMLDecodeError) -> str:
-    """``FILE:LINE: not valid TOML: REASON`` for a parse error (tomllib's ``Invalid value
-    (at line 3, column 9)`` becomes ``...:3: not valid TOML: invalid value``), the line the
-    editor should go to before the reason, so a cut line still says both."""
-    message = str(exc)
-    m = re.match(r"^(.*?) \(at (?:line (\d+), column \d+|end of document)\)$", message)
-    if m is None:
-        return f"config {where}: not valid TOML ({message})"
-    reason = m.group(1)[:1].lower() + m.group(1)[1:]
-    line = m.group(2) or str(text.count("\n") + (0 if text.endswith("\n") else 1))
-    return f"{where}:{line}: not valid TOML: {reason}"
+    """``FILE:LINE: not valid TOML: REASON`` for a parse error, as the emulator's preset
+    files say it (:func:`p3dx.emulator.tomlfile.syntax_error`)."""
+    from p3dx.emulator.tomlfile import syntax_error
+
+    return syntax_error(where, text, exc, "config")
 
 
 def _key_line(text: str, name: str, table: str) -> str:
     """``:N``, the line of ``text`` where key ``name`` is set (in ``[table]``, or at the top
     level for ``""``), or ``""`` if it is not found (a dotted or quoted key)."""
-    current = ""
-    pattern = re.compile(rf"""^\s*["']?{re.escape(name)}["']?\s*=""")
-    for n, line in enumerate(text.splitlines(), 1):
-        header = re.match(r"^\s*\[\s*([^\[\]]+?)\s*\]", line)
-        if header:
-            current = header.group(1)
-        elif current == table and pattern.match(line):
-            return f":{n}"
-    return ""
+    from p3dx.emulator.tomlfile import key_line
+
+    n = key_line(text, name, table)
+    return "" if n is None else f":{n}"
 
 
 def check_input_path(path: str | os.PathLike[str], what: str = "input") -> None:

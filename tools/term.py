@@ -494,14 +494,16 @@ def _clauses(text: str) -> list[str]:
 def shorten(text: str, width: int) -> str:
     """``text`` in at most ``width`` columns, keeping what was wrong and why.
 
-    Each step runs only while the text is still too long: long words (paths) cut in the
-    middle to 24 characters; a wrapper clause (``bad item 'x': ...``) dropped; lists of
-    names cut (``a, b, ...``); closing advice dropped (``: use ...``, a closing ``(...)``);
-    long words cut to 10, or if that is not enough, other middle clauses dropped first (a
-    path in one stays), then remarks in brackets; the end cut.
+    Each step runs only while the text is still too long: a config file's ``FILE:LINE``
+    loses its directory, then what comes before it (:func:`_shorten_place`); long words
+    (paths) cut in the middle to 24 characters; a wrapper clause (``bad item 'x': ...``)
+    dropped; lists of names cut (``a, b, ...``); closing advice dropped (``: use ...``, a
+    closing ``(...)``); long words cut to 10, or if that is not enough, other middle
+    clauses dropped first (a path in one stays), then remarks in brackets; the end cut.
     """
     import re
 
+    text = _shorten_place(text, width)
     text = _cut_words(text, width, keep=24)
     text = _drop_middle(text, width, lambda c: c.startswith("bad "))
     text = _cut_lists(text, width)
@@ -518,6 +520,32 @@ def shorten(text: str, width: int) -> str:
         if len(cut) > width:  # remarks in brackets: "a FIFO (named pipe), not a file"
             cut = _cut_words(re.sub(r" \([^()]*\)", "", text), width, keep=10)
     text = cut
+    if len(text) > width:
+        text = text[: max(width - 3, 0)].rstrip() + "..."
+    return text
+
+
+def _shorten_place(text: str, width: int) -> str:
+    """A ``[CONTEXT: ]FILE:LINE: REASON`` message (a config file's error) made to fit
+    ``width``: first the file's directory goes (``.../bot.toml:3``), then the context
+    before it (``--dynamics``, or ``cfg.toml:2: dynamics`` that named the file: the file
+    and line say where), then a closing remark, then the end of the reason. Other
+    messages are returned as they are."""
+    import re
+
+    parts = _clauses(text)
+    place = re.compile(r"[^\s:]+\.[A-Za-z]\w{0,5}:\d+")  # bot.toml:3, never host:8101
+    places = [i for i, p in enumerate(parts[:-1]) if place.fullmatch(p)]
+    if not places:
+        return text
+    at = places[-1]
+    if len(text) > width and "/" in parts[at]:
+        parts[at] = ".../" + parts[at].rsplit("/", 1)[1]
+        text = ": ".join(parts)
+    if len(text) > width and at:
+        text = ": ".join(parts[at:])
+    if len(text) > width:  # the file and line stay whole: a closing remark goes, then the end
+        text = re.sub(r" \([^()]*\)$", "", text)
     if len(text) > width:
         text = text[: max(width - 3, 0)].rstrip() + "..."
     return text

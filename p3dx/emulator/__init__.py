@@ -16,6 +16,8 @@ Layer: ``p3dx.emulator``; imports only ``p3dx.protocol``, ``p3dx.params`` and
 - :class:`OdometryErrors`, :func:`load_odometry`, :data:`ODOMETRY_PRESETS`
   (``odometry.py``): optional imperfect odometry (``Emulator(odometry="realistic")``).
 - :func:`serve_pty`, :func:`serve_tcp`, :class:`EmulatorHandle` (``serve.py``): I/O + clocks.
+- ``tomlfile.py``: the preset files behind ``dynamics=`` and ``odometry=`` (errors name
+  ``FILE:LINE``).
 """
 
 from __future__ import annotations

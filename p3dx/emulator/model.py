@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import math
 import random
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +46,7 @@ from types import MappingProxyType
 
 from p3dx.emulator.odometry import DeadReckoning, OdometryErrors, load_odometry
 from p3dx.emulator.profile import Trapezoid, plan_trapezoid
+from p3dx.emulator.tomlfile import PresetFile, is_number
 from p3dx.errors import ConfigError
 
 # Velocities below these with a zero set-point count as stopped (snapped to exactly 0), so an
@@ -134,35 +134,24 @@ def load_dynamics(spec: str | Path | Dynamics) -> Dynamics:
     text = str(spec)
     if text in PRESETS:
         return PRESETS[text]
-    path = Path(text)
-    if path.suffix.lower() != ".toml" and not path.is_file():
-        raise ConfigError(
-            f"unknown dynamics {text!r}: use one of {', '.join(PRESETS)} or a .toml file"
-        )
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"cannot read dynamics file {text}: {exc.strerror or exc}") from exc
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"dynamics file {text}: not valid TOML ({exc})") from exc
-    section = data.get("dynamics")
-    if not isinstance(section, dict):
-        raise ConfigError(f"dynamics file {text}: no [dynamics] table")
-    theta = section.get("theta")
-    if (
-        not isinstance(theta, list)
-        or len(theta) != 6
-        or not all(isinstance(t, int | float) and not isinstance(t, bool) for t in theta)
-    ):
-        raise ConfigError(f"dynamics file {text}: [dynamics] theta must be a list of 6 numbers")
-    name = section.get("name", path.stem)
+    file = PresetFile.read(
+        text,
+        "dynamics",
+        f"unknown dynamics {text!r}: use one of {', '.join(PRESETS)} or a .toml file",
+    )
+    theta = file.table.get("theta")
+    if not (isinstance(theta, list) and len(theta) == 6 and all(is_number(t) for t in theta)):
+        raise file.error("theta must be a list of 6 numbers", "theta")
+    name = file.table.get("name", file.path.stem)
     if not isinstance(name, str):
-        raise ConfigError(f"dynamics file {text}: [dynamics] name must be a string")
+        raise file.error("name must be a string", "name")
     t = tuple(float(v) for v in theta)
     try:
         return Dynamics(name, (t[0], t[1], t[2], t[3], t[4], t[5]))
-    except ConfigError as exc:
-        raise ConfigError(f"dynamics file {text}: {exc}") from None
+    except ConfigError as exc:  # the file's line says where; the reason says which θ
+        bad = (f"theta{i + 1} must be > 0, got {t[i]:g}" for i in (0, 1, 3, 5) if t[i] <= 0)
+        reason = next(bad, str(exc).removeprefix(f"dynamics {name!r}: "))
+        raise file.error(reason, "theta") from None
 
 
 @dataclass(frozen=True, slots=True)

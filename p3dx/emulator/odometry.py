@@ -30,14 +30,15 @@ of the same field names (missing ones 0, ``track_scale`` 1) gives a custom model
 
 from __future__ import annotations
 
+import difflib
 import math
 import random
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
 from types import MappingProxyType
 
+from p3dx.emulator.tomlfile import PresetFile, is_number
 from p3dx.errors import ConfigError
 
 
@@ -55,19 +56,20 @@ class OdometryErrors:
     ticks_per_mm: float = 0.0
 
     def __post_init__(self) -> None:
-        vals = (*self.wheel_scale, self.track_scale, self.slip_m, self.slip_accel_m_s2,
-                self.heading_drift_rad_per_m, self.heading_noise_rad_per_sqrt_m,
-                self.ticks_per_mm)  # fmt: skip
-        if len(self.wheel_scale) != 2 or not all(math.isfinite(v) for v in vals):
-            raise ConfigError(f"odometry {self.name!r}: every value must be a finite number")
+        """Each check is on one field and names it (a preset file's loader finds its line)."""
+        if len(self.wheel_scale) != 2:
+            raise ConfigError(f"odometry {self.name!r}: wheel_scale must be 2 numbers")
+        for f in fields(self)[1:]:
+            value = getattr(self, f.name)
+            if not all(math.isfinite(v) for v in (value if isinstance(value, tuple) else (value,))):
+                raise ConfigError(f"odometry {self.name!r}: {f.name} must be a finite number")
         if not all(-0.5 < e < 0.5 for e in self.wheel_scale):
-            raise ConfigError(f"odometry {self.name!r}: wheel_scale must be in (-0.5, 0.5)")
+            raise ConfigError(f"odometry {self.name!r}: wheel_scale must be > -0.5 and < 0.5")
         if not 0.5 < self.track_scale < 2.0:
-            raise ConfigError(f"odometry {self.name!r}: track_scale must be in (0.5, 2)")
-        if min(self.slip_m, self.slip_accel_m_s2, self.heading_noise_rad_per_sqrt_m) < 0:
-            raise ConfigError(f"odometry {self.name!r}: slip and noise terms must be >= 0")
-        if self.ticks_per_mm < 0:
-            raise ConfigError(f"odometry {self.name!r}: ticks_per_mm must be >= 0")
+            raise ConfigError(f"odometry {self.name!r}: track_scale must be > 0.5 and < 2")
+        for key in ("slip_m", "slip_accel_m_s2", "heading_noise_rad_per_sqrt_m", "ticks_per_mm"):
+            if getattr(self, key) < 0:
+                raise ConfigError(f"odometry {self.name!r}: {key} must be >= 0")
 
 
 ODOMETRY_PRESETS: Mapping[str, OdometryErrors] = MappingProxyType(
@@ -123,45 +125,35 @@ def load_odometry(spec: str | Path | OdometryErrors | None) -> OdometryErrors | 
         return None
     if text in ODOMETRY_PRESETS:
         return ODOMETRY_PRESETS[text]
-    path = Path(text)
-    if path.suffix.lower() != ".toml" and not path.is_file():
-        raise ConfigError(
-            f"unknown odometry {text!r}: use none, {', '.join(ODOMETRY_PRESETS)} or a .toml file"
-        )
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"cannot read odometry file {text}: {exc.strerror or exc}") from exc
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"odometry file {text}: not valid TOML ({exc})") from exc
-    section = data.get("odometry")
-    if not isinstance(section, dict):
-        raise ConfigError(f"odometry file {text}: no [odometry] table")
-    known = {f.name for f in fields(OdometryErrors)}
-    kw: dict[str, object] = {"name": path.stem}
-    for key, value in section.items():
+    file = PresetFile.read(
+        text,
+        "odometry",
+        f"unknown odometry {text!r}: use none, {', '.join(ODOMETRY_PRESETS)} or a .toml file",
+    )
+    known = [f.name for f in fields(OdometryErrors)]
+    kw: dict[str, object] = {"name": file.path.stem}
+    for key, value in file.table.items():
         if key not in known:
-            raise ConfigError(f"odometry file {text}: unknown key {key!r}")
+            close = difflib.get_close_matches(key, known, n=1, cutoff=0.7)
+            hint = f" (did you mean {close[0]}?)" if close else ""
+            raise file.error(f"unknown key {key!r}{hint}", key)
         if key == "name":
             if not isinstance(value, str):
-                raise ConfigError(f"odometry file {text}: name must be a string")
+                raise file.error("name must be a string", key)
         elif key == "wheel_scale":
-            if not (isinstance(value, list) and len(value) == 2 and all(_num(v) for v in value)):
-                raise ConfigError(f"odometry file {text}: wheel_scale must be 2 numbers")
+            if not (isinstance(value, list) and len(value) == 2 and all(map(is_number, value))):
+                raise file.error("wheel_scale must be 2 numbers", key)
             value = (float(value[0]), float(value[1]))
-        elif not _num(value):
-            raise ConfigError(f"odometry file {text}: {key} must be a number")
+        elif not is_number(value):
+            raise file.error(f"{key} must be a number", key)
         else:
             value = float(value)
         kw[key] = value
     try:
         return OdometryErrors(**kw)  # type: ignore[arg-type]
-    except ConfigError as exc:
-        raise ConfigError(f"odometry file {text}: {exc}") from None
-
-
-def _num(v: object) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool)
+    except ConfigError as exc:  # "odometry 'x': KEY must ...": the file names KEY's line
+        reason = str(exc).removeprefix(f"odometry {kw['name']!r}: ")
+        raise file.error(reason, reason.split()[0]) from None
 
 
 class DeadReckoning:
