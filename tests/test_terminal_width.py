@@ -264,6 +264,14 @@ POST_PARSE: list[tuple[list[str], tuple[str, ...]]] = [
     (["excite", "--lockstep", "--dynamics",
       "fitted_models_from_the_lab_of_a_rather_long_name/fit.toml"],
      (".../fit.toml:2:", "theta must be a list of 6 numbers")),
+    # advice that names an option stays, as that option: the reason and what to do
+    (["experiments", "--tv-max", "0.1"], ("--tv-max 0.1:", "0.2 m/s per axis (--force)")),
+    (["experiments", "--v-pos", "0.9"], ("--v-pos 0.9 > --rv-max 0.4: 0.65 m/s (--force)",)),
+    (["track", "--port", "/dev/null", "--faults", "drop=0.1"],
+     ("--faults applies only to the built-in emulator (--emulator)",)),
+    (["info", "--port", "/dev/null", "--dynamics", "laut"],
+     ("--dynamics applies only to the built-in emulator (--emulator)",)),
+    (["teleop", "--lockstep"], ("--lockstep does not apply: a person drives in real time",)),
 ]  # fmt: skip
 
 
@@ -288,6 +296,36 @@ def test_a_usage_error_after_parsing_is_one_line_within_80_columns(
         assert words in lines[0], lines
     assert "Traceback" not in raw
     assert not (tmp_path / "runs").exists()  # refused before anything started
+
+
+@pytest.mark.e2e
+def test_a_runs_long_outcome_is_wrapped_whole_at_80_columns(tmp_path: Path) -> None:
+    """A run's outcome is never cut (its tail says what to do): on the terminal it wraps at a
+    space, the rest indented, and no line crosses the edge."""
+    argv = ["track", "--lockstep", "--duration", "5", "--faults", "stall=both@1-4"]
+    code, screen, raw = run_on_pty(argv, tmp_path, timeout_s=120)
+    assert code == 1, raw
+    _fits(screen, 80, raw)
+    lines = screen.tail(30)
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("p3dx track: stalled: "))
+    assert all(ln.startswith("  ") for ln in lines[start + 1 :]) and len(lines) > start + 1
+    said = " ".join(ln.strip() for ln in lines[start:])
+    assert said.endswith("the robot is pushing against something; clear it and check the wheels")
+
+
+@pytest.mark.e2e
+@pytest.mark.slow
+def test_experiments_failed_runs_say_each_reason_once(tmp_path: Path) -> None:
+    """Six runs that lose their link: one error line naming the reason once (no pty path
+    of the built-in emulator), not six warnings and a line cut inside the first reason."""
+    argv = ["experiments", "--duration", "line=3", "--faults", "disconnect=2", "--no-figures",
+            "--no-record", "--out", "x"]  # fmt: skip
+    code, screen, raw = run_on_pty(argv, tmp_path, timeout_s=300)
+    assert code == 1, raw
+    _fits(screen, 80, raw)
+    assert "warning" not in raw and "/dev/pts/" not in raw, raw
+    assert screen.tail(1)[0].startswith("p3dx experiments: error: 6 of 6 runs failed: "), raw
+    assert "no SIP within 0.5 s" in screen.tail(1)[0], raw
 
 
 def test_error_line_fits_a_terminal_and_writes_all_to_a_file(
@@ -348,6 +386,29 @@ def test_usage_line_keeps_a_config_files_name_line_and_reason() -> None:
     line = usage_line(prefix, "argument --port: socket://robot.lab.example.org:8101: Name or "
                       "service not known")  # fmt: skip
     assert line.startswith(prefix + "--port: socket:") and len(line) <= 80, line
+
+
+def test_usage_line_keeps_advice_that_names_an_option() -> None:
+    """The reason whole, and the option the advice names: ``(--force)``, ``(--emulator)``;
+    without room for both, the reason wins (its words are never cut for the advice)."""
+    from tools.term import usage_line
+
+    prefix = "p3dx experiments: error: "
+    line = usage_line(prefix, "--tv-max 0.1: line needs 0.2 m/s per axis (or pass --force)")
+    assert line == prefix + "--tv-max 0.1: line needs 0.2 m/s per axis (--force)"
+    line = usage_line(prefix, "--v-pos 0.9 > --rv-max 0.4: 0.65 m/s at |vD| = 0.15 (--force)")
+    assert line == prefix + "--v-pos 0.9 > --rv-max 0.4: 0.65 m/s (--force)"
+    line = usage_line("p3dx track: error: ", "--faults applies only to the built-in emulator "
+                      "(add --emulator to rehearse; the robot is /dev/ttyUSB0, from --port, "
+                      "P3DX_PORT or a config file)")  # fmt: skip
+    assert line == "p3dx track: error: --faults applies only to the built-in emulator (--emulator)"
+    both = "--faults, --room apply only to the built-in emulator"
+    line = usage_line("p3dx teleop: error: ", f"{both} (add --emulator to rehearse; the robot "
+                      "is /dev/ttyUSB0)")  # fmt: skip
+    assert line == f"p3dx teleop: error: {both}"
+    # a remark that names no option is not advice: it goes as before
+    line = usage_line(prefix, "config x.toml: a directory of settings files (give a .toml file)")
+    assert line == prefix + "config x.toml: a directory of settings files"
 
 
 def _refused_port() -> int:

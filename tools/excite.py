@@ -26,6 +26,7 @@ from tools.term import (
     cli_message,
     emit,
     error_line,
+    fold,
     live,
     loop_logs_quiet,
     terminal_width,
@@ -140,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
     out.finish(result.out_dir)
     if not ok:
         line = cli_message(result.message, args, cut=not connected, builtin=settings.link.builtin)
-        emit([f"p3dx {COMMAND}: {line}"], sys.stderr)
+        emit(fold(f"p3dx {COMMAND}: {line}", sys.stderr), sys.stderr)  # whole, never cut
     return result.exit_code
 
 

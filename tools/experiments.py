@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from tools.jobs.experiments import run_experiments
 from tools.jobs.session import (
@@ -31,7 +33,7 @@ from tools.jobs.session import (
     run_dir,
 )
 from tools.options import UsageError, add_options, experiments_options, resolve
-from tools.term import StatusLine, error_line, live
+from tools.term import StatusLine, cli_message, error_line, live, loop_logs_quiet
 
 COMMAND = "experiments"
 
@@ -58,7 +60,9 @@ def run(args: argparse.Namespace) -> int:
         return error_line(COMMAND, f"{out} already holds a table.csv: choose another --out")
     progress = StatusLine(enabled=False if getattr(args, "quiet", False) else None)
     try:
-        with live(progress, keep=False):  # the progress line is cleared, not left behind
+        # the progress line is cleared, not left behind; each failed run's reason is said
+        # once, at the end, not also as the loop's warning (-v shows those)
+        with live(progress, keep=False), loop_logs_quiet(getattr(args, "verbose", 0)):
             result = run_experiments(
                 values,
                 out,
@@ -86,10 +90,22 @@ def run(args: argparse.Namespace) -> int:
     sys.stdout.flush()
     code = result.exit_code
     if code not in (EXIT_OK, EXIT_SIGINT):
-        failed = [f"{r.out_dir.name} ({r.message})" for r in result.rows if not r.ok]
-        error_line(COMMAND, "run failed: " + "; ".join(failed), code)
+        error_line(COMMAND, _failures(result.rows, builtin=values.get("port") is None), code)
         return EXIT_FAILURE if code <= 128 else code  # a signal keeps its 128 + N
     return code
+
+
+def _failures(rows: Sequence[Any], *, builtin: bool) -> str:
+    """``N of M runs failed: REASON (run, run); ...``: each reason once (the built-in
+    emulator's pty path left out), so an 80-column line keeps the first reason whole."""
+    by_reason: dict[str, list[str]] = {}
+    for r in rows:
+        if not r.ok:
+            why = cli_message(r.message, builtin=builtin)
+            by_reason.setdefault(why, []).append(r.out_dir.name)
+    parts = [f"{why} ({', '.join(names)})" for why, names in by_reason.items()]
+    failed = sum(len(names) for names in by_reason.values())
+    return f"{failed} of {len(rows)} runs failed: " + "; ".join(parts)
 
 
 __all__ = ["add_arguments", "run"]

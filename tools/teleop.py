@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING
 
 from tools.jobs.session import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, LinkSettings
 from tools.options import TELEOP_ALL, UsageError, add_options, resolve
-from tools.term import RawKeys, StatusLine, emit, error_line
+from tools.term import RawKeys, StatusLine, cli_message, emit, error_line, fold
 
 if TYPE_CHECKING:
     from tools.jobs.teleop import TeleopSettings
@@ -110,13 +110,15 @@ def run(args: argparse.Namespace) -> int:
     except Exception as exc:  # a bug: still one line, the details in the debug log
         log.debug("p3dx teleop failed", exc_info=True)
         return error_line(COMMAND, f"internal error: {type(exc).__name__}: {exc}", EXIT_FAILURE)
-    lines = [f"teleop: {result.message}"]
+    ok = result.exit_code == EXIT_OK
+    lines = [f"teleop: {result.message if ok else 'stopped'}"]  # why: once, on stderr
     if result.out_dir is not None and result.out_dir.is_dir():
         names = ", ".join(sorted(p.name for p in result.out_dir.iterdir() if p.is_file()))
         lines.append(f"files: {result.out_dir}/ ({names})")
     emit(lines)
-    if result.exit_code != EXIT_OK:
-        emit([f"p3dx {COMMAND}: {result.message}"], sys.stderr)
+    if not ok:
+        line = cli_message(result.message, args, builtin=settings.link.builtin)
+        emit(fold(f"p3dx {COMMAND}: {line}", sys.stderr), sys.stderr)  # whole, never cut
     return result.exit_code
 
 

@@ -33,6 +33,24 @@ def terminal_width(stream: IO[str] | None = None, fallback: int = 80) -> int:
     return max(columns, 1)
 
 
+def fold(line: str, stream: IO[str] | None = None) -> list[str]:
+    """``line`` as a terminal shows it whole: on a terminal, wrapped at spaces to its width
+    (one column to spare) with the rest indented, so a run's outcome or a warning is never
+    cut and never crosses the edge; elsewhere (a file, a pipe) the one line as it is."""
+    import textwrap
+
+    out = sys.stderr if stream is None else stream
+    try:
+        tty = out.isatty()
+    except (AttributeError, ValueError):
+        tty = False
+    if not tty:
+        return [line]
+    width = max(terminal_width(out) - 1, 20)
+    return textwrap.wrap(line, width, subsequent_indent="  ", break_long_words=False,
+                         break_on_hyphens=False) or [line]  # fmt: skip
+
+
 def fit(parts: Sequence[str], width: int, sep: str = "  ") -> str:
     """``parts`` joined by ``sep``, most important first, leaving out what does not fit.
 
@@ -154,21 +172,10 @@ class StatusLine:
 
     def say(self, line: str, stream: IO[str] | None = None) -> None:
         """Print ``line`` on a line of its own (to ``stream``, default stderr), then redraw."""
-        import textwrap
-
         had = self._shown
         self.clear()
         out = sys.stderr if stream is None else stream
-        try:
-            tty = out.isatty()
-        except (AttributeError, ValueError):
-            tty = False
-        lines = [line]
-        if tty:  # wrapped to the terminal, the rest indented: never wider than the screen
-            width = max(terminal_width(out) - 1, 20)
-            lines = textwrap.wrap(line, width, subsequent_indent="  ", break_long_words=False,
-                                  break_on_hyphens=False) or [line]  # fmt: skip
-        emit(lines, out)
+        emit(fold(line, out), out)
         if had and self.enabled and self._text:
             self._draw(self._text)
 
@@ -498,8 +505,10 @@ def shorten(text: str, width: int) -> str:
     loses its directory, then what comes before it (:func:`_shorten_place`); long words
     (paths) cut in the middle to 24 characters; a wrapper clause (``bad item 'x': ...``)
     dropped; lists of names cut (``a, b, ...``); closing advice dropped (``: use ...``, a
-    closing ``(...)``); long words cut to 10, or if that is not enough, other middle
-    clauses dropped first (a path in one stays), then remarks in brackets; the end cut.
+    closing ``(...)``), but advice that names an option kept as that option
+    (:func:`_keep_advice`: ``(--force)``); long words cut to 10, or if that is not enough,
+    other middle clauses dropped first (a path in one stays), then remarks in brackets; the
+    end cut.
     """
     import re
 
@@ -511,8 +520,9 @@ def shorten(text: str, width: int) -> str:
         parts = _clauses(text)
         if len(parts) > 2 and parts[-1].startswith("use "):
             text = _cut_lists(": ".join(parts[:-1]), width)
-        else:
-            text = re.sub(r" \([^()]*\)$", "", text)
+        else:  # advice naming an option stays as the option alone, other remarks go
+            kept = _keep_advice(text, width)
+            text = kept if kept is not None else re.sub(r" \([^()]*\)$", "", text)
     cut = _cut_words(text, width, keep=10)
     if len(cut) > width:  # the path alone does not make it fit: context goes, then the path
         text = _drop_middle(text, width, lambda c: " " in c, paths=True)
@@ -549,6 +559,32 @@ def _shorten_place(text: str, width: int) -> str:
     if len(text) > width:
         text = text[: max(width - 3, 0)].rstrip() + "..."
     return text
+
+
+#: Advice that names an option, as a closing bracket holds it (alone or as one of its
+#: ``; `` clauses): ``or pass --force``, ``add --emulator to rehearse``; group 1: the option.
+_ADVICE = r"^(?:(?:or )?(?:add|pass|give|use) )?(--[a-z][\w-]*)"
+
+
+def _keep_advice(text: str, width: int) -> str | None:
+    """``text`` with its closing bracket cut to the option its advice names (``(add
+    --emulator to rehearse; ...)`` -> ``(--emulator)``, ``(or pass --force)`` ->
+    ``(--force)``) if the rest then fits ``width`` whole, or without a closing
+    ``at ...`` qualifier (``0.65 m/s at |vD| = 0.15 (--force)`` -> ``0.65 m/s (--force)``);
+    else None (the bracket goes: the reason before it is never cut for the advice)."""
+    import re
+
+    m = re.search(r" \(([^()]*)\)$", text)
+    if m is None:
+        return None
+    options = [a.group(1) for c in m.group(1).split("; ") if (a := re.match(_ADVICE, c))]
+    if not options:
+        return None
+    body, advice = text[: m.start()], f" ({options[0]})"
+    if len(body) + len(advice) > width:  # a closing qualifier may go: "0.65 m/s at |vD| = 0.15"
+        body = re.sub(r" (?:at|when) [^:;()]*$", "", body)
+    line = body + advice
+    return line if len(line) <= width else None
 
 
 def _cut_lists(text: str, width: int) -> str:
@@ -669,6 +705,7 @@ __all__ = [
     "emit",
     "error_line",
     "fit",
+    "fold",
     "live",
     "loop_logs_quiet",
     "printable",

@@ -283,9 +283,9 @@ def open_runlog(
     except FileExistsError as exc:
         if out.is_dir():
             raise UsageError(" ".join(str(exc).split())) from None
-        raise UsageError(f"cannot create the run directory {out}: a parent is a file") from None
+        raise UsageError(f"cannot create run folder {out}: a parent is a file") from None
     except OSError as exc:
-        raise UsageError(f"cannot create the run log in {out}: {os_text(exc)}") from None
+        raise UsageError(f"cannot create run folder {out}: {os_text(exc)}") from None
     if record:
         try:
             runlog.open_capture()

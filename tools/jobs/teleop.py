@@ -179,9 +179,7 @@ class TeleopSettings:
 
     def __post_init__(self) -> None:
         if self.link.lockstep:
-            raise UsageError(
-                "--lockstep does not apply: teleop runs in real time (a person drives)"
-            )
+            raise UsageError("--lockstep does not apply: a person drives in real time")
         # settings built in code skip argparse: the same ranges as the flags (deg/s there)
         check_ranges(TELEOP_OPTIONS, {
             "v_step": self.v_step, "w_step": math.degrees(self.w_step), "v_max": self.v_max,
