@@ -287,3 +287,46 @@ def test_velocity_mode_loop_gives_the_same_floats_as_one_substep_at_a_time(
             for _ in range(n):
                 slow._substep(dt / n)
         assert [getattr(fast, a) for a in _STATE] == [getattr(slow, a) for a in _STATE]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    name=st.sampled_from(["laser", "no-laser", "laut"]),
+    slow_limits=st.booleans(),
+    stretches=st.lists(
+        st.tuples(
+            st.floats(-0.9, 0.9),
+            st.floats(-2.0, 2.0),
+            st.booleans(),
+            st.lists(st.sampled_from([0.0, 0.001, 0.005, 0.0137, 0.02, 0.04]), max_size=8),
+            st.sets(st.integers(0, 7)),
+        ),
+        min_size=1,
+        max_size=8,
+    ),
+)
+def test_step_chunks_gives_the_floats_of_one_step_per_chunk(
+    name: str, slow_limits: bool, stretches: list[tuple[float, float, bool, list[float], set[int]]]
+) -> None:
+    """The emulator hands a whole advance's chunks to the model in one call, the sonar
+    firing between them (on_mark): every float, and the state each mark sees, must equal
+    one step() per chunk, or lockstep byte streams would change. Zero chunks and a robot
+    coming to rest (where step() skips) are included, and slow limits saturate often."""
+    limits = Limits(accel_m_s2=0.1, decel_m_s2=0.2) if slow_limits else None
+    fused = RobotModel(name, pose=(0.3, 0.1, -2.0), limits=limits)
+    ref = RobotModel(name, pose=(0.3, 0.1, -2.0), limits=limits)
+    for v, w, hold, dts, mark_set in stretches:
+        for m in (fused, ref):
+            m.command_velocity(v)
+            m.command_rotation(w)
+            m.hold = hold
+        marks = sorted(i for i in mark_set if i < len(dts))
+        seen: list[list[float]] = []
+        fused._step_chunks(dts, marks, lambda: seen.append([getattr(fused, a) for a in _STATE]))
+        expected = []
+        for i, dt in enumerate(dts):
+            ref.step(dt)
+            if i in marks:
+                expected.append([getattr(ref, a) for a in _STATE])
+        assert seen == expected
+        assert [getattr(fused, a) for a in _STATE] == [getattr(ref, a) for a in _STATE]

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 import random
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
@@ -721,29 +721,69 @@ class RobotModel:
             raise ValueError(f"dt must be finite and >= 0, got {dt!r}")
         if dt == 0.0 or self.at_rest:
             return
+        if self._plain_vel:
+            self._vel_chunks((dt,))  # the common case, in one loop
+            return
         n = max(1, math.ceil(dt / self.substep_s - 1e-9))
         h = dt / n
-        if (
+        for _ in range(n):
+            self._substep(h)
+
+    @property
+    def _plain_vel(self) -> bool:
+        """Velocity mode on a dynamic preset, perfect odometry, no brake, no stall: the case
+        :meth:`_vel_chunks` integrates with the state in local variables."""
+        return (
             self._dr is None
             and self.dynamics.theta is not None
             and self._trans_mode == "vel"
             and self._rot_mode == "vel"
             and not (self.braking or self.stall_left or self.stall_right)
-        ):
-            self._substeps_vel(n, h)  # the common case, in one loop
-            return
-        for _ in range(n):
-            self._substep(h)
+        )
 
-    def _substeps_vel(self, n: int, h: float) -> None:
-        """``n`` sub-steps of :meth:`_substep` in velocity mode (dynamic preset, perfect
-        odometry, no brake, no stall): the same floats, with the state in local variables
-        for the whole loop instead of attributes per sub-step."""
+    def _step_chunks(
+        self,
+        dts: Sequence[float],
+        marks: Sequence[int] = (),
+        on_mark: Callable[[], None] | None = None,
+    ) -> None:
+        """``step(dt)`` for each ``dt`` of ``dts`` in turn, calling ``on_mark()`` after
+        chunk ``i`` for each ``i`` in ``marks`` (increasing): the same floats as those calls.
+
+        For :meth:`Emulator.advance`, whose chunks (20 ms, split at sonar firings and the
+        watchdog) are finite and >= 0 by construction: one call per advance, not one per
+        chunk (the per-call set-up was about half of the physics' CPU in real time).
+        ``on_mark`` sees the state as ``step`` would have left it and must not change the
+        model's mode (it fires the sonar).
+        """
+        if self._plain_vel:
+            self._vel_chunks(dts, marks, on_mark)
+            return
+        k, mark = 0, marks[0] if marks else -1
+        for i, dt in enumerate(dts):
+            self.step(dt)
+            if i == mark:
+                on_mark()  # type: ignore[misc]
+                k += 1
+                mark = marks[k] if k < len(marks) else -1
+
+    def _vel_chunks(
+        self,
+        dts: Sequence[float],
+        marks: Sequence[int] = (),
+        on_mark: Callable[[], None] | None = None,
+    ) -> None:
+        """:meth:`_step_chunks` when :attr:`_plain_vel`: each chunk's sub-steps of
+        :meth:`_substep`, the same floats, with the state in local variables for the whole
+        call instead of attributes per sub-step (and ``step``'s at-rest skip per chunk)."""
         t1, t2, t3, t4, t5, t6 = self.dynamics.theta  # type: ignore[misc]
         nt5 = -t5  # (-t5) * u: the same negation, once per call
         lim = self.limits
         acc, dec = lim.accel_m_s2, lim.decel_m_s2
         racc, rdec = lim.rot_accel_rad_s2, lim.rot_decel_rad_s2
+        # |d| within both limits is never saturated whichever applies: one comparison
+        # skips the choice of limit for most sub-steps (the same floats, NaN included)
+        m_acc, m_racc = min(acc, dec), min(racc, rdec)
         if self.hold:
             u_ref, w_ref, rest_u, rest_w = 0.0, 0.0, True, True
         else:
@@ -754,74 +794,97 @@ class RobotModel:
         cos, sin, fmod, copysign = math.cos, math.sin, math.fmod, math.copysign
         pi = math.pi
         two_pi = 2.0 * pi
-        # (x * h) / 2 == x * (h / 2) exactly (halving is exact in binary floating point),
-        # and 2.0 * x == 2 * x: the same floats with fewer operations per sub-step
-        hh = h / 2
+        substep_s, ceil = self.substep_s, math.ceil
         u, w, th = self.u_m_s, self.w_rad_s, self.theta_rad
         x, y = self.x_m, self.y_m
         lt, rt, path = self.left_travel_m, self.right_travel_m, self.path_m
         dwh = w / dc / 1000.0 * eb
         left0, right0 = u - dwh, u + dwh
-        for _ in range(n):
-            u0, w0, th0 = u, w, th
-            du1 = (t3 * w0 * w0 - t4 * u0 + u_ref) / t1
-            a = acc if (u0 == 0.0 or (du1 > 0.0) == (u0 > 0.0)) else dec
-            du1 = a if du1 > a else -a if du1 < -a else du1
-            dw1 = (nt5 * u0 * w0 - t6 * w0 + w_ref) / t2
-            a = racc if (w0 == 0.0 or (dw1 > 0.0) == (w0 > 0.0)) else rdec
-            dw1 = a if dw1 > a else -a if dw1 < -a else dw1
-            u2, w2, th2 = u0 + du1 * hh, w0 + dw1 * hh, th0 + w0 * hh
-            du2 = (t3 * w2 * w2 - t4 * u2 + u_ref) / t1
-            a = acc if (u2 == 0.0 or (du2 > 0.0) == (u2 > 0.0)) else dec
-            du2 = a if du2 > a else -a if du2 < -a else du2
-            dw2 = (nt5 * u2 * w2 - t6 * w2 + w_ref) / t2
-            a = racc if (w2 == 0.0 or (dw2 > 0.0) == (w2 > 0.0)) else rdec
-            dw2 = a if dw2 > a else -a if dw2 < -a else dw2
-            u3, w3, th3 = u0 + du2 * hh, w0 + dw2 * hh, th0 + w2 * hh
-            du3 = (t3 * w3 * w3 - t4 * u3 + u_ref) / t1
-            a = acc if (u3 == 0.0 or (du3 > 0.0) == (u3 > 0.0)) else dec
-            du3 = a if du3 > a else -a if du3 < -a else du3
-            dw3 = (nt5 * u3 * w3 - t6 * w3 + w_ref) / t2
-            a = racc if (w3 == 0.0 or (dw3 > 0.0) == (w3 > 0.0)) else rdec
-            dw3 = a if dw3 > a else -a if dw3 < -a else dw3
-            u4, w4, th4 = u0 + du3 * h, w0 + dw3 * h, th0 + w3 * h
-            du4 = (t3 * w4 * w4 - t4 * u4 + u_ref) / t1
-            a = acc if (u4 == 0.0 or (du4 > 0.0) == (u4 > 0.0)) else dec
-            du4 = a if du4 > a else -a if du4 < -a else du4
-            dw4 = (nt5 * u4 * w4 - t6 * w4 + w_ref) / t2
-            a = racc if (w4 == 0.0 or (dw4 > 0.0) == (w4 > 0.0)) else rdec
-            dw4 = a if dw4 > a else -a if dw4 < -a else dw4
-            u = u0 + (du1 + 2.0 * du2 + 2.0 * du3 + du4) * h / 6.0
-            w = w0 + (dw1 + 2.0 * dw2 + 2.0 * dw3 + dw4) * h / 6.0
-            x += (
-                (u0 * cos(th0) + 2.0 * (u2 * cos(th2)) + 2.0 * (u3 * cos(th3)) + u4 * cos(th4))
-                * h
-                / 6.0
-            )
-            y += (
-                (u0 * sin(th0) + 2.0 * (u2 * sin(th2)) + 2.0 * (u3 * sin(th3)) + u4 * sin(th4))
-                * h
-                / 6.0
-            )
-            dth = (w0 + 2.0 * w2 + 2.0 * w3 + w4) * h / 6.0
-            path += (u0 + u) / 2.0 * h
-            if abs(u) > v_cap and abs(u) > abs(u0):
-                u = copysign(max(v_cap, abs(u0)), u)
-            if abs(w) > w_cap and abs(w) > abs(w0):
-                w = copysign(max(w_cap, abs(w0)), w)
-            if rest_u and abs(u) < _STOP_EPS_M_S:
-                u = 0.0
-            if rest_w and abs(w) < _STOP_EPS_RAD_S:
-                w = 0.0
-            a = fmod(th0 + dth + pi, two_pi)
-            if a <= 0.0:
-                a += two_pi
-            th = a - pi
-            dwh = w / dc / 1000.0 * eb
-            left, right = u - dwh, u + dwh
-            lt += (left0 + left) / 2.0 * h
-            rt += (right0 + right) / 2.0 * h
-            left0, right0 = left, right
+        k, mark = 0, marks[0] if marks else -1
+        for i, dt in enumerate(dts):
+            if dt == 0.0 or (u == 0.0 and w == 0.0 and rest_u and rest_w):
+                n = 0  # step's skips: no time, or at rest (time changes nothing)
+            else:
+                n = max(1, ceil(dt / substep_s - 1e-9))
+                h = dt / n
+                # (x * h) / 2 == x * (h / 2) exactly (halving is exact in binary floating
+                # point), and 2.0 * x == 2 * x: the same floats with fewer operations
+                hh = h / 2
+            for _ in range(n):
+                u0, w0, th0 = u, w, th
+                du1 = (t3 * w0 * w0 - t4 * u0 + u_ref) / t1
+                if not -m_acc <= du1 <= m_acc:
+                    a = acc if (u0 == 0.0 or (du1 > 0.0) == (u0 > 0.0)) else dec
+                    du1 = a if du1 > a else -a if du1 < -a else du1
+                dw1 = (nt5 * u0 * w0 - t6 * w0 + w_ref) / t2
+                if not -m_racc <= dw1 <= m_racc:
+                    a = racc if (w0 == 0.0 or (dw1 > 0.0) == (w0 > 0.0)) else rdec
+                    dw1 = a if dw1 > a else -a if dw1 < -a else dw1
+                u2, w2, th2 = u0 + du1 * hh, w0 + dw1 * hh, th0 + w0 * hh
+                du2 = (t3 * w2 * w2 - t4 * u2 + u_ref) / t1
+                if not -m_acc <= du2 <= m_acc:
+                    a = acc if (u2 == 0.0 or (du2 > 0.0) == (u2 > 0.0)) else dec
+                    du2 = a if du2 > a else -a if du2 < -a else du2
+                dw2 = (nt5 * u2 * w2 - t6 * w2 + w_ref) / t2
+                if not -m_racc <= dw2 <= m_racc:
+                    a = racc if (w2 == 0.0 or (dw2 > 0.0) == (w2 > 0.0)) else rdec
+                    dw2 = a if dw2 > a else -a if dw2 < -a else dw2
+                u3, w3, th3 = u0 + du2 * hh, w0 + dw2 * hh, th0 + w2 * hh
+                du3 = (t3 * w3 * w3 - t4 * u3 + u_ref) / t1
+                if not -m_acc <= du3 <= m_acc:
+                    a = acc if (u3 == 0.0 or (du3 > 0.0) == (u3 > 0.0)) else dec
+                    du3 = a if du3 > a else -a if du3 < -a else du3
+                dw3 = (nt5 * u3 * w3 - t6 * w3 + w_ref) / t2
+                if not -m_racc <= dw3 <= m_racc:
+                    a = racc if (w3 == 0.0 or (dw3 > 0.0) == (w3 > 0.0)) else rdec
+                    dw3 = a if dw3 > a else -a if dw3 < -a else dw3
+                u4, w4, th4 = u0 + du3 * h, w0 + dw3 * h, th0 + w3 * h
+                du4 = (t3 * w4 * w4 - t4 * u4 + u_ref) / t1
+                if not -m_acc <= du4 <= m_acc:
+                    a = acc if (u4 == 0.0 or (du4 > 0.0) == (u4 > 0.0)) else dec
+                    du4 = a if du4 > a else -a if du4 < -a else du4
+                dw4 = (nt5 * u4 * w4 - t6 * w4 + w_ref) / t2
+                if not -m_racc <= dw4 <= m_racc:
+                    a = racc if (w4 == 0.0 or (dw4 > 0.0) == (w4 > 0.0)) else rdec
+                    dw4 = a if dw4 > a else -a if dw4 < -a else dw4
+                u = u0 + (du1 + 2.0 * du2 + 2.0 * du3 + du4) * h / 6.0
+                w = w0 + (dw1 + 2.0 * dw2 + 2.0 * dw3 + dw4) * h / 6.0
+                x += (
+                    (u0 * cos(th0) + 2.0 * (u2 * cos(th2)) + 2.0 * (u3 * cos(th3)) + u4 * cos(th4))
+                    * h
+                    / 6.0
+                )
+                y += (
+                    (u0 * sin(th0) + 2.0 * (u2 * sin(th2)) + 2.0 * (u3 * sin(th3)) + u4 * sin(th4))
+                    * h
+                    / 6.0
+                )
+                dth = (w0 + 2.0 * w2 + 2.0 * w3 + w4) * h / 6.0
+                path += (u0 + u) / 2.0 * h
+                if abs(u) > v_cap and abs(u) > abs(u0):
+                    u = copysign(max(v_cap, abs(u0)), u)
+                if abs(w) > w_cap and abs(w) > abs(w0):
+                    w = copysign(max(w_cap, abs(w0)), w)
+                if rest_u and abs(u) < _STOP_EPS_M_S:
+                    u = 0.0
+                if rest_w and abs(w) < _STOP_EPS_RAD_S:
+                    w = 0.0
+                a = fmod(th0 + dth + pi, two_pi)
+                if a <= 0.0:
+                    a += two_pi
+                th = a - pi
+                dwh = w / dc / 1000.0 * eb
+                left, right = u - dwh, u + dwh
+                lt += (left0 + left) / 2.0 * h
+                rt += (right0 + right) / 2.0 * h
+                left0, right0 = left, right
+            if i == mark:
+                self.u_m_s, self.w_rad_s, self.theta_rad = u, w, th
+                self.x_m, self.y_m = x, y
+                self.left_travel_m, self.right_travel_m, self.path_m = lt, rt, path
+                on_mark()  # type: ignore[misc]
+                k += 1
+                mark = marks[k] if k < len(marks) else -1
         self.u_m_s, self.w_rad_s, self.theta_rad = u, w, th
         self.x_m, self.y_m = x, y
         self.left_travel_m, self.right_travel_m, self.path_m = lt, rt, path

@@ -116,6 +116,27 @@ _SYNC0 = HEADER + bytes((3, 0, 0, 0))  # SYNC0 (and PULSE): FA FB 03 00 00 00
 _REFUSED = b"p3dx-emulator: refused: another session is open (one client at a time)\r\n"
 _CLOSING_S = 1.0  # a refused or timed-out TCP client: its bytes are drained this long
 
+# Commands a 10 Hz client sends between SIPs that have no reply: PULSE, VEL, RVEL, STOP,
+# VEL2 (the serve loop may apply them late, at their arrival time: see _Runner._feed).
+_SETPOINTS = frozenset(
+    int(c) for c in (Command.PULSE, Command.VEL, Command.RVEL, Command.STOP, Command.VEL2)
+)
+
+
+def _setpoints_only(data: bytes) -> bool:
+    """Whether ``data`` is whole ARCOS packets (by header and length) of set-point
+    commands only; the checksums are the emulator's to judge when it applies them."""
+    i, n = 0, len(data)
+    while i < n:
+        if n - i < 6 or data[i] != 0xFA or data[i + 1] != 0xFB:
+            return False
+        end = i + 3 + data[i + 2]
+        if end > n or data[i + 3] not in _SETPOINTS:
+            return False
+        i = end
+    return True
+
+
 Tap = Callable[[str, float, bytes], None]
 """``tap(direction, t_monotonic, data)``: ``"tx"`` right after bytes are written to the
 link, ``"rx"`` when bytes are read from it (before the emulator sees them)."""
@@ -264,6 +285,8 @@ class _Runner:
         self._rx_client_baud: int | None = None  # the client's speed at the last read
         self._idle_since: float | None = None  # TCP: connected with no session since then
         self._closing: list[tuple[socket.socket, float]] = []  # TCP: refused, being drained
+        # real clocks: (emulated arrival time s, bytes) of set-points not yet applied
+        self._deferred: list[tuple[float, bytes]] = []
         self._wall0 = time.monotonic()
         self._sim0 = emulator.time_s
         self.thread = threading.Thread(target=self._main, name=f"p3dx-emulator-{kind}", daemon=True)
@@ -276,10 +299,25 @@ class _Runner:
         return self._sim0 + (time.monotonic() - self._wall0) * self.speed
 
     def _sync(self) -> None:
+        """Real clocks: the model up to now, the deferred set-points applied on the way."""
         if not self.lockstep:
+            if self._deferred:
+                self._run_deferred()
             dt = self.sim_time() - self.emulator.time_s
             if dt > 0:
                 self.emulator.advance(dt)
+
+    def _run_deferred(self) -> None:
+        """Apply the set-points read since the last sync, each at its arrival time: the
+        model is advanced to that time first, so the physics is what an immediate
+        application gives, done in the next wake-up that needs the model anyway."""
+        em = self.emulator
+        deferred, self._deferred = self._deferred, []
+        for t, data in deferred:
+            dt = t - em.time_s
+            if dt > 0:
+                em.advance(dt)
+            self._enqueue(em.feed_out(data))
 
     # ---------------------------------------------------------------- events
     def _event(self, text: str) -> None:
@@ -487,6 +525,18 @@ class _Runner:
         if not data:
             return
         em = self.emulator
+        if (
+            not self.lockstep
+            and em.is_open
+            and (client_baud is None or client_baud == em.baud)
+            and not em.rx_pending
+            and _setpoints_only(data)
+        ):
+            # A 10 Hz client's VEL/RVEL (or PULSE) between SIPs: no reply to send, so the
+            # model is not advanced for it now but at the next tick (or read that needs
+            # it), from this arrival time: one physics pass per cycle, not two.
+            self._deferred.append((self.sim_time(), data))
+            return
         self._sync()
         if client_baud is not None and client_baud != em.baud:
             k = self._autobaud_at(data, client_baud)
@@ -556,6 +606,7 @@ class _Runner:
             return
         # Session and event first, socket second: once the client sees EOF the robot is
         # waiting and the disconnect has been reported.
+        self._sync()  # what the client sent before it left is applied first
         self.emulator.end_session(reason)
         self.link = None
         self._idle_since = None
@@ -588,6 +639,7 @@ class _Runner:
             if self.link is not None:
                 self._drop_client("link cut by fault")
             else:
+                self._sync()
                 self.emulator.end_session("link cut with no client")
 
     # ---------------------------------------------------------------- the wait
@@ -623,6 +675,8 @@ class _Runner:
             ready, _, _ = select.select(rlist, [], [], timeout)
         except InterruptedError:
             return
+        if not ready and listener is None and self.queue:
+            ready = self._paced_writes(rlist, deadline)
         if ready:
             if self._wake_r in ready:
                 with contextlib.suppress(OSError):
@@ -642,6 +696,28 @@ class _Runner:
         self._check_session()
         if self._idle_since is not None:
             self._check_idle()
+
+    def _paced_writes(self, rlist: list[int], deadline: float | None) -> list[int]:
+        """A pty's paced packet between its writes: write what is due, wait for the next
+        write, again, while nothing comes in and the next write is before ``deadline``.
+
+        A paced wake-up is then one select and one write, not a pass of the whole loop
+        (about a third of the emulator's CPU at 9600 baud went to those passes). Returns
+        the fds that became readable (empty: back to the loop for the rest).
+        """
+        while True:
+            nxt = self._maybe_flush()
+            if nxt is None or self._queued or (deadline is not None and nxt >= deadline):
+                return []
+            timeout = nxt - time.monotonic()
+            if timeout <= 0.0:
+                return []  # due now (a partial write): the loop retries
+            try:
+                ready, _, _ = select.select(rlist, [], [], timeout)
+            except InterruptedError:
+                return []
+            if ready:
+                return ready
 
     def _check_session(self) -> None:
         """Report sessions opening and closing (the only 'connect' a pty can see); at a

@@ -407,6 +407,11 @@ class Emulator:
         return self._open
 
     @property
+    def rx_pending(self) -> int:
+        """Bytes of an unfinished client packet held back (0: the next byte starts one)."""
+        return self._deframer.pending
+
+    @property
     def cycle_s(self) -> float:
         """The SIP cycle in emulated seconds."""
         return self.sip_cycle_ms / 1000.0
@@ -524,6 +529,14 @@ class Emulator:
         apply_conditions, step = self._apply_conditions, self.model.step
         watchdog_s = self.watchdog_ms / 1000.0
         stop = end - 1e-12
+        f = self.faults
+        if t < stop and not (f.estop or f.disconnect or f.stall_left or f.stall_right):
+            # No fault window: the conditions change only by the runtime controls, so they
+            # are applied once here, not per chunk, and the chunks go to the model in one
+            # call (split where the watchdog trips), the sonar firing between them.
+            apply_conditions()
+            if self.model._plain_vel:
+                t = self._advance_chunks(t, end, firing, watchdog_s)
         while t < stop:
             apply_conditions()
             chunk = min(0.02, end - t)
@@ -546,6 +559,42 @@ class Emulator:
         self.time_s = max(t, end)
         self._apply_conditions()
         self._snapshot()
+
+    def _advance_chunks(self, t: float, end: float, firing: bool, watchdog_s: float) -> float:
+        """:meth:`advance`'s chunk loop for a model in plain velocity mode and no fault
+        window: the same chunks and floats, one model call per stretch (time s reached)."""
+        stop = end - 1e-12
+        tripped = not self._open or self._watchdog_tripped
+        trip_at = self._last_rx_s + watchdog_s
+        due = self._sonar_due_s
+        cycle_s = self._sonar_cycle_ms / 1000.0
+        dts: list[float] = []
+        marks: list[int] = []
+        while t < stop:
+            chunk = min(0.02, end - t)
+            if firing:
+                chunk = min(chunk, max(due, 0.0))
+            if not tripped:
+                to_trip = trip_at - t
+                if to_trip <= 1e-12:
+                    # the stretch so far, then the trip (the model holds from here)
+                    self.model._step_chunks(dts, marks, self._fire_sonar)
+                    dts, marks = [], []
+                    self._trip_watchdog()
+                    tripped = True
+                elif to_trip < chunk:
+                    chunk = to_trip
+            dts.append(chunk)
+            t = t + chunk
+            if firing:
+                due = due - chunk
+                if due <= 1e-12:
+                    marks.append(len(dts) - 1)
+                    due += cycle_s
+        self.model._step_chunks(dts, marks, self._fire_sonar)
+        self._sonar_due_s = due
+        self.time_s = t
+        return t
 
     def _snapshot(self) -> None:
         """Poses for other threads (one tuple each, replaced whole)."""
