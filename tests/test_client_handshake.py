@@ -7,12 +7,10 @@ paths are exercised against the real emulator in test_client_emulator.py.
 
 from __future__ import annotations
 
-import contextlib
-import os
-import threading
 import time
 
 import pytest
+from testkit import PtyPeer
 
 import p3dx
 from p3dx.client import ArcosClient, ConnectSettings
@@ -20,7 +18,6 @@ from p3dx.errors import ConnectError, ConnectionTimeout, HandshakeError, Transpo
 from p3dx.protocol import (
     Command,
     ConfigPacket,
-    Deframer,
     Identity,
     MotorSIP,
     decode_command,
@@ -34,7 +31,7 @@ from p3dx.transport import open_transport
 IDENT = Identity("peer", "Pioneer", "p3dx-sh")
 
 
-class RawPeer:
+class RawPeer(PtyPeer):
     """A robot side written from the docs in a few lines, on the master end of a pty.
 
     ``mode``: "robot" (handshake, OPEN -> SIPs every 20 ms, CONFIG, CLOSE), "stuck_open"
@@ -43,55 +40,33 @@ class RawPeer:
     """
 
     def __init__(self, mode: str = "robot") -> None:
-        self.master, slave = os.openpty()
-        self.path = os.ttyname(slave)
-        os.close(slave)
+        super().__init__(name="p3dx-test-peer")
         self.mode = mode
         self.open = mode == "stuck_open"
-        self.received: list[bytes] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="p3dx-test-peer", daemon=True)
-        self._thread.start()
+        self._next_sip = time.monotonic()
+        self._x = 0
+        self.start()
 
-    def _send(self, data: bytes) -> None:
-        with contextlib.suppress(OSError):
-            os.write(self.master, data)
+    def tick(self) -> None:
+        if self.open and self.mode != "no_sip" and time.monotonic() >= self._next_sip:
+            self._next_sip = time.monotonic() + 0.02
+            self._x += 1
+            self.send(encode_sip(MotorSIP(xpos_raw=self._x & 0xFFFF, battery_decivolts=125)))
 
-    def _run(self) -> None:
-        import select
-
-        d = Deframer()
-        next_sip = time.monotonic()
-        x = 0
-        while not self._stop.is_set():
-            r, _, _ = select.select([self.master], [], [], 0.01)
-            if r:
-                try:
-                    chunk = os.read(self.master, 4096)
-                except OSError:
-                    chunk = b""
-                for pkt in d.feed(chunk):
-                    self.received.append(pkt)
-                    self._handle(pkt)
-            if self.open and self.mode != "no_sip" and time.monotonic() >= next_sip:
-                next_sip = time.monotonic() + 0.02
-                x += 1
-                self._send(encode_sip(MotorSIP(xpos_raw=x & 0xFFFF, battery_decivolts=125)))
-
-    def _handle(self, pkt: bytes) -> None:
+    def handle(self, pkt: bytes) -> None:
         if self.mode == "silent":
             return
         if self.mode == "garbage":
-            self._send(b"\x00\x01garbage\xfa\x00")
+            self.send(b"\x00\x01garbage\xfa\x00")
             return
         cmd = decode_command(pkt).command
         if not self.open:
             if cmd in (0, 1) and len(pkt) == 6 and not getattr(self, "_synced", False):
-                self._send(pkt)
+                self.send(pkt)
                 if cmd == 1:
                     self._step1 = True
             elif cmd == 2 and getattr(self, "_step1", False):
-                self._send(encode_identity(IDENT))
+                self.send(encode_identity(IDENT))
                 self._synced = True
             elif cmd == 1 and getattr(self, "_synced", False):
                 self.open = True
@@ -105,12 +80,7 @@ class RawPeer:
                 if self.mode == "stuck_open":
                     self.mode = "robot"
             elif cmd == Command.CONFIG:
-                self._send(encode_config(ConfigPacket("Pioneer", "p3dx-sh", "RAW")))
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-        os.close(self.master)
+                self.send(encode_config(ConfigPacket("Pioneer", "p3dx-sh", "RAW")))
 
 
 def _wait_for_close(peer: RawPeer) -> None:

@@ -7,26 +7,14 @@ keep-alive PULSE (issue 15). Real subprocess, real signals, the robot side's byt
 
 from __future__ import annotations
 
-import contextlib
 import os
-import select
 import signal
-import subprocess
-import sys
 import textwrap
-import threading
 import time
-from pathlib import Path
 
-from p3dx.protocol import (
-    Command,
-    Deframer,
-    Identity,
-    MotorSIP,
-    decode_command,
-    encode_identity,
-    encode_sip,
-)
+from testkit import PtyRobot, python
+
+from p3dx.protocol import Command, Identity, decode_command, encode_identity
 
 _CLIENT = textwrap.dedent("""
     import sys, time
@@ -41,65 +29,9 @@ _CLIENT = textwrap.dedent("""
 """)
 
 
-class _Robot:
-    """The robot end of a pty: SYNC echoes, identity, SIPs every 100 ms once open."""
-
-    def __init__(self) -> None:
-        self.master, slave = os.openpty()
-        self.path = os.ttyname(slave)
-        os.close(slave)
-        self.received: list[bytes] = []
-        self.lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="p3dx-test-robot", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        d = Deframer()
-        opened = False
-        next_sip = 0.0
-        while not self._stop.is_set():
-            r, _, _ = select.select([self.master], [], [], 0.01)
-            if r:
-                try:
-                    chunk = os.read(self.master, 4096)
-                except OSError:
-                    chunk = b""
-                for pkt in d.feed(chunk):
-                    with self.lock:
-                        self.received.append(pkt)
-                    cmd, bare = pkt[3], len(pkt) == 6
-                    if not opened and bare and cmd in (0, 1):
-                        os.write(self.master, pkt)
-                    elif not opened and bare and cmd == 2:
-                        os.write(self.master, encode_identity(Identity("r", "Pioneer", "p3dx-sh")))
-                    elif not opened and cmd == 1:
-                        opened, next_sip = True, time.monotonic()
-            if opened and time.monotonic() >= next_sip:
-                next_sip += 0.1
-                with contextlib.suppress(OSError):
-                    os.write(self.master, encode_sip(MotorSIP(battery_decivolts=130, flags=1)))
-
-    def count(self) -> int:
-        with self.lock:
-            return len(self.received)
-
-    def since(self, n: int) -> list[bytes]:
-        with self.lock:
-            return self.received[n:]
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-        os.close(self.master)
-
-
 def test_first_packet_after_a_long_pause_is_the_stop() -> None:
-    robot = _Robot()
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-    proc = subprocess.Popen(
-        [sys.executable, "-c", _CLIENT, robot.path], stdout=subprocess.PIPE, text=True, env=env
-    )
+    robot = PtyRobot(encode_identity(Identity("r", "Pioneer", "p3dx-sh")))
+    proc = python(_CLIENT, robot.path)
     try:
         assert proc.stdout is not None
         assert proc.stdout.readline().strip() == "driving"

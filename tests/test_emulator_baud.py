@@ -20,6 +20,7 @@ import tty
 from collections.abc import Callable, Iterator
 
 import pytest
+from testkit import wait_for
 
 import p3dx
 from p3dx.emulator import Emulator, EmulatorHandle, serve_pty
@@ -39,15 +40,6 @@ SIP = (0x32, 0x33)
 
 def cmd(c: int, arg: int | None = None) -> bytes:
     return encode_command(c, arg)
-
-
-def wait_for(cond: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() >= end:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 class Port:

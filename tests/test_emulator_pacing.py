@@ -21,11 +21,12 @@ import os
 import select
 import termios
 import threading
-import time
 import tty
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
+from functools import partial
 
 import pytest
+from testkit import wait_for as _poll
 
 from p3dx.emulator import Emulator, FaultPlan, serve_pty
 from p3dx.emulator.serve import _PACE_GRAIN_S
@@ -40,13 +41,7 @@ def cmd(c: int, arg: int | None = None) -> bytes:
     return encode_command(c, arg)
 
 
-def wait_for(cond: Callable[[], bool], timeout_s: float = 15.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() >= end:
-            return False
-        time.sleep(0.005)
-    return True
+wait_for = partial(_poll, timeout_s=15.0)  # this file's patience, in s
 
 
 @contextlib.contextmanager

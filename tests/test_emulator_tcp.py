@@ -11,10 +11,10 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from testkit import wait_for
 
 import p3dx
 from p3dx.emulator import Emulator, EmulatorHandle, serve_tcp
@@ -28,15 +28,6 @@ REFUSED = b"p3dx-emulator: refused: another session is open (one client at a tim
 
 def cmd(c: int, arg: int | None = None) -> bytes:
     return encode_command(c, arg)
-
-
-def wait_for(cond: Callable[[], bool], timeout_s: float = 10.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() >= end:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 def _connect(address: tuple[str, int]) -> socket.socket:

@@ -18,8 +18,10 @@ import threading
 import time
 import tty
 from collections.abc import Callable, Iterator
+from functools import partial
 
 import pytest
+from testkit import wait_for as _poll
 
 from p3dx.emulator import Emulator, EmulatorHandle, FaultPlan, serve_pty, serve_tcp
 from p3dx.errors import ConfigError
@@ -131,15 +133,7 @@ class Raw:
             os.close(self.fd)
 
 
-def wait_for(cond: Callable[[], bool], timeout: float = 5.0) -> bool:
-    """Poll ``cond`` until it holds (True) or ``timeout`` s pass (False): the serve thread
-    can be slow to read what was sent on a busy machine, so no fixed window is enough."""
-    end = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() >= end:
-            return False
-        time.sleep(0.005)
-    return True
+wait_for = partial(_poll, timeout_s=5.0)  # this file's patience, in s
 
 
 @contextlib.contextmanager
@@ -304,7 +298,7 @@ def test_p2os_connect_sequence() -> None:
         assert sip.digout == 0 and sip.grip_state == 0
         c.send(cmd(Command.STOP))  # bare STOP, then bare CLOSE
         c.send(cmd(Command.CLOSE))
-        assert wait_for(lambda: emu.state == "waiting", timeout=30.0)
+        assert wait_for(lambda: emu.state == "waiting", timeout_s=30.0)
         assert emu.counters.unknown_commands == 0
 
 

@@ -17,12 +17,12 @@ import os
 import re
 import termios
 import threading
-import time
 import tty
-from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import pytest
+from testkit import wait_for as _poll
 
 from p3dx.client import ArcosClient, ConnectSettings
 from p3dx.emulator.faults import FaultPlan
@@ -117,13 +117,7 @@ def _leave_open_at(h: EmulatorHandle, baud: int) -> None:
         os.close(fd)
 
 
-def _wait_for(cond: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() >= end:
-            return False
-        time.sleep(0.005)
-    return True
+_wait_for = partial(_poll, timeout_s=5.0)  # this file's patience, in s
 
 
 def test_info_reports_rate_in_use_after_switched_and_crashed_sessions(

@@ -18,7 +18,6 @@ import os
 import pty
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -26,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from testkit import p3dx_argv as _p3dx
 
 from p3dx.emulator import Emulator, EmulatorHandle, serve_pty
 from p3dx.protocol import Command, Deframer, decode_command
@@ -34,11 +34,6 @@ pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 STOP_CLOSE = [(int(Command.VEL), 0), (int(Command.RVEL), 0), (int(Command.CLOSE), 1)]
 MOTION = (int(Command.VEL), int(Command.RVEL), int(Command.VEL2))
-
-
-def _p3dx() -> list[str]:
-    script = Path(sys.executable).with_name("p3dx")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "tools"]
 
 
 def _commands(chunks: list[bytes]) -> list[tuple[int, int | None]]:

@@ -6,32 +6,17 @@ from __future__ import annotations
 import json
 import os
 import resource
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+from testkit import one_line as _one_line
+from testkit import run_p3dx as _run
 
 from controller.runfolder import RunLog, load_capture, read_log
 from controller.safeio import InputFileError
 
 pytestmark = pytest.mark.e2e
-
-
-def _p3dx() -> list[str]:
-    script = Path(sys.executable).with_name("p3dx")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "tools"]
-
-
-def _run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*_p3dx(), *args], capture_output=True, text=True, timeout=timeout)
-
-
-def _one_line(proc: subprocess.CompletedProcess[str]) -> str:
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
-    return lines[0]
 
 
 # --- point 3: --out refuses a folder holding any run file --------------------------------------

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from testkit import p3dx_argv as _p3dx
 
 import p3dx
 from p3dx.errors import TransportError
@@ -120,11 +120,6 @@ def test_verbose_counts_before_and_after_the_subcommand(argv: list[str], level: 
 
 
 # --- defect 13: a closed stdout does not change the run's outcome ----------------------------
-def _p3dx() -> list[str]:
-    script = Path(sys.executable).with_name("p3dx")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "tools"]
-
-
 def test_broken_pipe_keeps_a_completed_runs_exit_code(tmp_path: Path) -> None:
     read_end, write_end = os.pipe()
     os.close(read_end)  # `p3dx track ... | true`: the reader is gone before we print

@@ -10,29 +10,17 @@ the robot end of the pty records every byte.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import select
 import signal
-import subprocess
-import sys
 import textwrap
-import threading
 import time
 from pathlib import Path
 
+from testkit import PtyRobot, python
+
 from p3dx.emulator.server import Emulator
-from p3dx.protocol import (
-    Command,
-    Deframer,
-    Identity,
-    MotorSIP,
-    decode_command,
-    encode_config,
-    encode_identity,
-    encode_sip,
-)
+from p3dx.protocol import Command, Identity, decode_command, encode_config, encode_identity
 
 #: VEL 123 mm/s: the only command the law gives, so any VEL 123 after the pause is its
 _U_MM_S = 123
@@ -69,67 +57,6 @@ _CLIENT = textwrap.dedent("""
 """)
 
 
-class _Robot:
-    """The robot end of a pty: handshake, CONFIG, ENABLE, SIPs every 100 ms once open."""
-
-    def __init__(self) -> None:
-        self.master, slave = os.openpty()
-        self.path = os.ttyname(slave)
-        os.close(slave)
-        emu = Emulator()
-        self._ident = encode_identity(Identity(emu.name, emu.params.robot_class, emu.subclass))
-        self._config = encode_config(emu.config_packet())
-        self.received: list[bytes] = []
-        self.lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="p3dx-test-robot", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        d = Deframer()
-        opened = motors = False
-        next_sip = 0.0
-        while not self._stop.is_set():
-            r, _, _ = select.select([self.master], [], [], 0.01)
-            if r:
-                try:
-                    chunk = os.read(self.master, 4096)
-                except OSError:
-                    chunk = b""
-                for pkt in d.feed(chunk):
-                    with self.lock:
-                        self.received.append(pkt)
-                    cmd, bare = pkt[3], len(pkt) == 6
-                    if not opened and bare and cmd in (0, 1):
-                        os.write(self.master, pkt)
-                    elif not opened and bare and cmd == 2:
-                        os.write(self.master, self._ident)
-                    elif not opened and cmd == 1:
-                        opened, next_sip = True, time.monotonic()
-                    elif opened and cmd == Command.CONFIG:
-                        os.write(self.master, self._config)
-                    elif opened and cmd == Command.ENABLE and len(pkt) >= 9:
-                        motors = pkt[5] != 0
-            if opened and time.monotonic() >= next_sip:
-                next_sip += 0.1
-                with contextlib.suppress(OSError):
-                    os.write(self.master, encode_sip(MotorSIP(battery_decivolts=130,
-                                                              flags=int(motors))))  # fmt: skip
-
-    def count(self) -> int:
-        with self.lock:
-            return len(self.received)
-
-    def since(self, n: int) -> list[bytes]:
-        with self.lock:
-            return self.received[n:]
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-        os.close(self.master)
-
-
 def _commands(packets: list[bytes]) -> list[tuple[int, int | None]]:
     out = []
     for p in packets:
@@ -145,11 +72,10 @@ def _stopped(pid: int) -> bool:
 
 
 def test_a_command_computed_before_a_pause_is_never_sent_after_it() -> None:
-    robot = _Robot()
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-    proc = subprocess.Popen(
-        [sys.executable, "-c", _CLIENT, robot.path], stdout=subprocess.PIPE, text=True, env=env
-    )
+    emu = Emulator()
+    ident = encode_identity(Identity(emu.name, emu.params.robot_class, emu.subclass))
+    robot = PtyRobot(ident, config=encode_config(emu.config_packet()))
+    proc = python(_CLIENT, robot.path)
     try:
         assert proc.stdout is not None
         assert proc.stdout.readline().strip() == "pausing"

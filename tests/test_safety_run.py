@@ -9,11 +9,12 @@ import json
 import math
 import resource
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+from testkit import p3dx_argv as _p3dx
+from testkit import tx_commands as _tx
 
 import p3dx
 from controller.fuzzy import FuzzyGains
@@ -22,28 +23,13 @@ from controller.loop import ControlLoop, ExitReason
 from controller.runfolder import RunLog, read_log
 from controller.trajectories import Line
 from p3dx.emulator import Emulator, serve_pty
-from p3dx.protocol import Command, decode_command
-from p3dx.recording import read_capture
+from p3dx.protocol import Command
 from tools.cli import main
 from tools.jobs import LinkSettings, TrackSettings, run_track
 
 pytestmark = pytest.mark.e2e
 
 STOP_CLOSE = [(Command.VEL, 0), (Command.RVEL, 0), (Command.CLOSE, 1)]
-
-
-def _tx(capture: Path) -> list[tuple[int, int | None]]:
-    out = []
-    for r in read_capture(capture).records:
-        if r.direction == "tx":
-            c = decode_command(r.raw)
-            out.append((int(c.command), c.value))
-    return out
-
-
-def _p3dx() -> list[str]:
-    script = Path(sys.executable).with_name("p3dx")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "tools"]
 
 
 def _summary(d: Path) -> dict[str, object]:

@@ -12,20 +12,20 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+from testkit import p3dx_argv as _p3dx
+from testkit import tx_commands as _tx
 
 import p3dx
 from controller.loop import SignalGuard, Terminated
 from controller.runfolder import read_log
 from p3dx.emulator import Emulator, EmulatorHandle, serve_pty
 from p3dx.protocol import Command, Deframer, decode_command
-from p3dx.recording import read_capture
 from p3dx.robot import Robot
 from tools.cli import main
 from tools.jobs import LinkSettings, TrackSettings, run_track
@@ -33,15 +33,6 @@ from tools.jobs import LinkSettings, TrackSettings, run_track
 pytestmark = pytest.mark.e2e
 
 STOP_CLOSE = [(Command.VEL, 0), (Command.RVEL, 0), (Command.CLOSE, 1)]
-
-
-def _tx(capture: Path) -> list[tuple[int, int | None]]:
-    out = []
-    for r in read_capture(capture).records:
-        if r.direction == "tx":
-            c = decode_command(r.raw)
-            out.append((int(c.command), c.value))
-    return out
 
 
 def _received(chunks: list[bytes]) -> list[tuple[int, int | None]]:
@@ -52,11 +43,6 @@ def _received(chunks: list[bytes]) -> list[tuple[int, int | None]]:
         c = decode_command(p)
         out.append((int(c.command), c.value))
     return out
-
-
-def _p3dx() -> list[str]:
-    script = Path(sys.executable).with_name("p3dx")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "tools"]
 
 
 @pytest.fixture

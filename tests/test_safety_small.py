@@ -7,12 +7,14 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from testkit import one_line as _one_line
+from testkit import p3dx_argv as _p3dx
+from testkit import run_p3dx as _run
 
 from p3dx.emulator import Emulator, EmulatorHandle, serve_pty
 from p3dx.protocol import Command, Deframer, decode_command
@@ -20,21 +22,6 @@ from p3dx.protocol import Command, Deframer, decode_command
 pytestmark = pytest.mark.e2e
 
 HOSTILE = "\x1b]2;pwned\x07\x1b[2J\x9b31m\x1b[?1049h"
-
-
-def _p3dx() -> list[str]:
-    script = Path(sys.executable).with_name("p3dx")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "tools"]
-
-
-def _run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*_p3dx(), *args], capture_output=True, text=True, timeout=timeout)
-
-
-def _one_line(proc: subprocess.CompletedProcess[str]) -> str:
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
-    return lines[0]
 
 
 @pytest.fixture

@@ -14,23 +14,13 @@ import time
 from pathlib import Path
 
 import pytest
+from testkit import tx_commands as _tx_commands
 
 from controller.runfolder import read_log
-from p3dx.protocol import Command, decode_command
-from p3dx.recording import read_capture
+from p3dx.protocol import Command
 from tools.cli import main
 
 pytestmark = pytest.mark.e2e
-
-
-def _tx_commands(capture: Path) -> list[tuple[int, int | None]]:
-    """(command, value) of every client packet, in order."""
-    out = []
-    for r in read_capture(capture).records:
-        if r.direction == "tx":
-            c = decode_command(r.raw)
-            out.append((int(c.command), c.value))
-    return out
 
 
 def _assert_stops_then_closes(capture: Path) -> None:

@@ -12,13 +12,12 @@ import argparse
 import logging
 import sys
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 
 from controller.excite import ExciteLaw
 from controller.loop import CycleRow
 from tools.export import add_run_outputs, run_outputs
 from tools.jobs.excite import ExciteSettings, run_excite
-from tools.jobs.session import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, LinkSettings
+from tools.jobs.session import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, run_values
 from tools.options import EXCITE_ALL, FAULTS_HELP, UsageError, add_options, resolve
 from tools.term import (
     LiveWarnings,
@@ -30,6 +29,7 @@ from tools.term import (
     live,
     loop_logs_quiet,
     terminal_width,
+    wrap,
 )
 
 log = logging.getLogger(__name__)
@@ -75,17 +75,12 @@ def settings_from_args(
     """CLI > environment > TOML > defaults. Raises UsageError for bad values."""
     v = resolve(args, COMMAND, ALL_OPTIONS, environ=environ)
     return ExciteSettings(
-        link=LinkSettings.from_values(v),
+        **run_values(v),
         v_max=v["v_max"],
         w_max=v["w_max"],
         box_m=v["box"],
         duration_s=v["duration"],
         seed=v["seed"],
-        stale_s=v["stale"],
-        stall_limit_s=v["stall_limit"],
-        out=Path(v["out"]) if v["out"] else None,
-        record=v["record"],
-        capture_max_mb=v["capture_max_mb"],
     )
 
 
@@ -125,17 +120,17 @@ def run(args: argparse.Namespace) -> int:
     width = terminal_width() - 1
     box = summary.get("excite") or {}
     ok = result.exit_code == EXIT_OK
-    lines = _wrap(f"excite: {result.message if ok else 'stopped'}", width)
+    lines = wrap(f"excite: {result.message if ok else 'stopped'}", width)
     if box:
-        lines += _wrap(
+        lines += wrap(
             f"stayed within ±{max(box['max_abs_local_x_m'], box['max_abs_local_y_m']):.2f}"
             f" m of the start (box ±{settings.box_m / 2:g} m), "
             f"{box['returns_to_centre']} returns to the centre",
             width,
         )
     if result.out_dir is not None:
-        lines += _wrap(f"files: {result.out_dir}/", width)
-        lines += _wrap(f"next: p3dx identify {result.out_dir}", width)
+        lines += wrap(f"files: {result.out_dir}/", width)
+        lines += wrap(f"next: p3dx identify {result.out_dir}", width)
     if ok or connected:
         emit(lines)  # a reader that went away does not change the run's outcome
     out.finish(result.out_dir)
@@ -143,13 +138,6 @@ def run(args: argparse.Namespace) -> int:
         line = cli_message(result.message, args, cut=not connected, builtin=settings.link.builtin)
         emit(fold(f"p3dx {COMMAND}: {line}", sys.stderr), sys.stderr)  # whole, never cut
     return result.exit_code
-
-
-def _wrap(text: str, width: int) -> list[str]:
-    import textwrap
-
-    return textwrap.wrap(text, width, break_long_words=False, break_on_hyphens=False,
-                         subsequent_indent="  ") or [""]  # fmt: skip
 
 
 __all__ = [

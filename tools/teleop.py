@@ -23,10 +23,9 @@ import math
 import os
 import sys
 from collections.abc import Mapping
-from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tools.jobs.session import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, LinkSettings
+from tools.jobs.session import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, run_values
 from tools.options import TELEOP_ALL, UsageError, add_options, resolve
 from tools.term import RawKeys, StatusLine, cli_message, emit, error_line, fold
 
@@ -50,17 +49,12 @@ def settings_from_args(
 
     v = resolve(args, COMMAND, TELEOP_ALL, environ=environ)
     return TeleopSettings(
-        link=LinkSettings.from_values(v),
+        **run_values(v),
         v_step=v["v_step"],
         w_step=math.radians(v["w_step"]),
         v_max=v["v_max"],
         w_max=math.radians(v["w_max"]),
         deadman_s=v["deadman"],
-        stale_s=v["stale"],
-        stall_limit_s=v["stall_limit"],
-        out=Path(v["out"]) if v["out"] else None,
-        record=v["record"],
-        capture_max_mb=v["capture_max_mb"],
     )
 
 

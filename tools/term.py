@@ -33,22 +33,25 @@ def terminal_width(stream: IO[str] | None = None, fallback: int = 80) -> int:
     return max(columns, 1)
 
 
+def wrap(text: str, width: int) -> list[str]:
+    """``text`` in lines of at most ``width`` columns, broken at spaces (a long word such as
+    a path stays whole, never split), the rest indented two spaces."""
+    import textwrap
+
+    return textwrap.wrap(text, width, break_long_words=False, break_on_hyphens=False,
+                         subsequent_indent="  ") or [""]  # fmt: skip
+
+
 def fold(line: str, stream: IO[str] | None = None) -> list[str]:
     """``line`` as a terminal shows it whole: on a terminal, wrapped at spaces to its width
     (one column to spare) with the rest indented, so a run's outcome or a warning is never
     cut and never crosses the edge; elsewhere (a file, a pipe) the one line as it is."""
-    import textwrap
-
     out = sys.stderr if stream is None else stream
     try:
         tty = out.isatty()
     except (AttributeError, ValueError):
         tty = False
-    if not tty:
-        return [line]
-    width = max(terminal_width(out) - 1, 20)
-    return textwrap.wrap(line, width, subsequent_indent="  ", break_long_words=False,
-                         break_on_hyphens=False) or [line]  # fmt: skip
+    return wrap(line, max(terminal_width(out) - 1, 20)) if tty else [line]
 
 
 def fit(parts: Sequence[str], width: int, sep: str = "  ") -> str:
@@ -712,4 +715,5 @@ __all__ = [
     "shorten",
     "terminal_width",
     "usage_line",
+    "wrap",
 ]

@@ -16,7 +16,6 @@ import argparse
 import logging
 import sys
 from collections.abc import Mapping
-from pathlib import Path
 
 from controller.loop import CycleRow, Terminated, describe_signal, signal_exit_code
 from tools.export import add_run_outputs, run_outputs
@@ -25,7 +24,7 @@ from tools.jobs.session import (
     EXIT_OK,
     EXIT_SIGINT,
     EXIT_USAGE,
-    LinkSettings,
+    run_values,
 )
 from tools.jobs.track import TrackResult, TrackSettings, prepare, run_track, status_fields
 from tools.options import FAULTS_HELP, TRACK_ALL, UsageError, add_options, resolve
@@ -39,6 +38,7 @@ from tools.term import (
     live,
     loop_logs_quiet,
     terminal_width,
+    wrap,
 )
 
 log = logging.getLogger(__name__)
@@ -67,9 +67,8 @@ def settings_from_args(
         UsageError: bad config file, environment value or option combination.
     """
     v = resolve(args, COMMAND, ALL_OPTIONS, environ=environ)
-    link = LinkSettings.from_values(v)
     return TrackSettings(
-        link=link,
+        **run_values(v),
         controller=v["controller"],
         trajectory=v["trajectory"],
         duration_s=v["duration"],
@@ -81,11 +80,6 @@ def settings_from_args(
         a1=v["a1"],
         tanh_k=v["tanh_k"],
         tanh_l=v["tanh_l"],
-        stale_s=v["stale"],
-        stall_limit_s=v["stall_limit"],
-        out=Path(v["out"]) if v["out"] else None,
-        record=v["record"],
-        capture_max_mb=v["capture_max_mb"],
         force=v["force"],
         reset_odometry=v["reset_odometry"],
     )
@@ -100,7 +94,7 @@ def _summary_lines(result: TrackResult, settings: TrackSettings, width: int = 79
     ok = result.exit_code == EXIT_OK
     # a failure's reason goes to stderr once (run() prints it); here only that it failed
     what = result.message if ok else f"stopped after {s.get('cycles_logged', 0)} cycles"
-    lines = _wrap(f"{settings.trajectory}/{settings.controller}: {what}", width)
+    lines = wrap(f"{settings.trajectory}/{settings.controller}: {what}", width)
     figures = []
     if iae is not None:
         figures.append(f"IAE {iae:.4g} m s")
@@ -115,20 +109,13 @@ def _summary_lines(result: TrackResult, settings: TrackSettings, width: int = 79
         if len(lines) == 1 and len(lines[0]) + 2 + len(joined) <= width:
             lines[0] += "; " + joined
         else:
-            lines.extend(_wrap(joined, width))
+            lines.extend(wrap(joined, width))
     for fault in _faults_to_show(s.get("faults_seen"), result.message):
-        lines.extend(_wrap(f"fault: {fault}", width))
+        lines.extend(wrap(f"fault: {fault}", width))
     if result.out_dir is not None:
         names = ", ".join(sorted(p.name for p in result.out_dir.iterdir() if p.is_file()))
-        lines.extend(_wrap(f"files: {result.out_dir}/ ({names})", width))
+        lines.extend(wrap(f"files: {result.out_dir}/ ({names})", width))
     return lines
-
-
-def _wrap(text: str, width: int) -> list[str]:
-    import textwrap
-
-    return textwrap.wrap(text, width, break_long_words=False, break_on_hyphens=False,
-                         subsequent_indent="  ") or [""]  # fmt: skip
 
 
 def _faults_to_show(faults: object, message: str) -> list[str]:

@@ -187,6 +187,24 @@ class LinkSettings:
         return "real" if self.speed is None else f"{self.speed:g}x"
 
 
+def run_values(values: Mapping[str, Any]) -> dict[str, Any]:
+    """The settings every run command (track, excite, teleop) takes alike, from
+    :func:`~tools.options.resolve`'s output, as keyword arguments of its settings class:
+    the link, the stale-SIP and stall limits, the run folder and its capture.
+
+    Raises:
+        UsageError: as :meth:`LinkSettings.from_values`.
+    """
+    return {
+        "link": LinkSettings.from_values(values),
+        "stale_s": values["stale"],
+        "stall_limit_s": values["stall_limit"],
+        "out": Path(values["out"]) if values["out"] else None,
+        "record": values["record"],
+        "capture_max_mb": values["capture_max_mb"],
+    }
+
+
 def fault_plan(spec: str) -> FaultPlan | None:
     """The parsed fault plan, ``None`` for an empty spec.
 
@@ -624,6 +642,7 @@ __all__ = [
     "os_text",
     "robot_identity",
     "run_dir",
+    "run_values",
     "signal_outcome",
     "start_emulator",
 ]
