@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 from collections.abc import Mapping, Sequence
 
 from controller.excite import ExciteLaw
@@ -22,10 +21,9 @@ from tools.options import EXCITE_ALL, FAULTS_HELP, UsageError, add_options, reso
 from tools.term import (
     LiveWarnings,
     StatusLine,
-    cli_message,
     emit,
     error_line,
-    fold,
+    failed_run,
     live,
     loop_logs_quiet,
     terminal_width,
@@ -101,9 +99,7 @@ def run(args: argparse.Namespace) -> int:
     watch = LiveWarnings()
 
     def show(row: CycleRow, law: ExciteLaw) -> None:
-        flags, new = watch(row.t_s, row.battery_v)
-        for text in new:
-            status.say(f"p3dx {COMMAND}: warning: {text}")
+        flags = watch.flags(row.t_s, row.battery_v, status, COMMAND)
         status.update(status_fields(row, law, settings.duration_s, flags))
 
     try:
@@ -135,8 +131,8 @@ def run(args: argparse.Namespace) -> int:
         emit(lines)  # a reader that went away does not change the run's outcome
     out.finish(result.out_dir)
     if not ok:
-        line = cli_message(result.message, args, cut=not connected, builtin=settings.link.builtin)
-        emit(fold(f"p3dx {COMMAND}: {line}", sys.stderr), sys.stderr)  # whole, never cut
+        failed_run(COMMAND, result.message, args, cut=not connected,
+                   builtin=settings.link.builtin)  # fmt: skip
     return result.exit_code
 
 

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING
 
 from tools.jobs.session import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, run_values
 from tools.options import TELEOP_ALL, UsageError, add_options, resolve
-from tools.term import RawKeys, StatusLine, cli_message, emit, error_line, fold
+from tools.term import RawKeys, StatusLine, emit, error_line, failed_run
 
 if TYPE_CHECKING:
     from tools.jobs.teleop import TeleopSettings
@@ -111,8 +111,7 @@ def run(args: argparse.Namespace) -> int:
         lines.append(f"files: {result.out_dir}/ ({names})")
     emit(lines)
     if not ok:
-        line = cli_message(result.message, args, builtin=settings.link.builtin)
-        emit(fold(f"p3dx {COMMAND}: {line}", sys.stderr), sys.stderr)  # whole, never cut
+        failed_run(COMMAND, result.message, args, builtin=settings.link.builtin)
     return result.exit_code
 
 

@@ -296,6 +296,14 @@ class LiveWarnings:
         self.low_battery_v = low_battery_v
         self._low = False
 
+    def flags(self, t_s: float, battery_v: float, status: StatusLine, command: str) -> list[str]:
+        """The flags for the row at ``t_s`` (s), ``battery_v`` (V); a warning that starts is
+        printed above ``status`` as ``p3dx COMMAND: warning: ...``."""
+        flags, new = self(t_s, battery_v)
+        for text in new:
+            status.say(f"p3dx {command}: warning: {text}")
+        return flags
+
     def __call__(self, t_s: float, battery_v: float) -> tuple[list[str], list[str]]:
         """``(flags, new lines)`` for the row at ``t_s`` (s) with ``battery_v`` (V)."""
         flags: list[str] = []
@@ -650,6 +658,16 @@ def _cut_words(text: str, width: int, keep: int) -> str:
     return text
 
 
+def failed_run(
+    command: str, message: str, args: object, *, cut: bool = False, builtin: bool = False
+) -> None:
+    """A failed run's reason, once, on stderr: as a CLI user reads it (:func:`cli_message`;
+    ``cut`` for a failed connect) and whole on a terminal (:func:`fold`: wrapped, never cut,
+    because its tail says what to do)."""
+    line = cli_message(message, args, cut=cut, builtin=builtin)
+    emit(fold(f"p3dx {command}: {line}", sys.stderr), sys.stderr)
+
+
 def error_line(command: str, message: str, code: int = EXIT_USAGE, width: int = 80) -> int:
     """Print ``p3dx COMMAND: error: MESSAGE`` (one line) on stderr and return ``code``.
 
@@ -707,6 +725,7 @@ __all__ = [
     "cli_message",
     "emit",
     "error_line",
+    "failed_run",
     "fit",
     "fold",
     "live",

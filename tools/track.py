@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 from collections.abc import Mapping
 
 from controller.loop import CycleRow, Terminated, describe_signal, signal_exit_code
@@ -31,10 +30,9 @@ from tools.options import FAULTS_HELP, TRACK_ALL, UsageError, add_options, resol
 from tools.term import (
     LiveWarnings,
     StatusLine,
-    cli_message,
     emit,
     error_line,
-    fold,
+    failed_run,
     live,
     loop_logs_quiet,
     terminal_width,
@@ -154,9 +152,7 @@ def run(args: argparse.Namespace) -> int:
     duration = plan.duration_s
 
     def show(row: CycleRow) -> None:
-        flags, new = watch(row.t_s, row.battery_v)
-        for text in new:
-            status.say(f"p3dx {COMMAND}: warning: {text}")
+        flags = watch.flags(row.t_s, row.battery_v, status, COMMAND)
         if status.enabled:  # the fields are formatted only when the line is drawn
             status.update(lambda: status_fields(row, duration, flags))
 
@@ -180,8 +176,8 @@ def run(args: argparse.Namespace) -> int:
         emit(_summary_lines(result, settings, terminal_width() - 1))
     out.finish(result.out_dir)
     if result.exit_code != EXIT_OK:
-        line = cli_message(result.message, args, cut=not connected, builtin=settings.link.builtin)
-        emit(fold(f"p3dx {COMMAND}: {line}", sys.stderr), sys.stderr)  # whole, never cut
+        failed_run(COMMAND, result.message, args, cut=not connected,
+                   builtin=settings.link.builtin)  # fmt: skip
     return result.exit_code
 
 
