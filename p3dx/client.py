@@ -29,6 +29,11 @@ end per SIP they consume, a frame lost to a bad checksum is answered with PULSE 
 its cycle anyway when the SIP does not come), and ``close()`` lets the SIP of a preceding
 ``stop()`` arrive first. Callers keep to the same rule (one RVEL per SIP), and a lockstep
 session gives the same capture, byte for byte and time stamp for time stamp, every run.
+With ``lockstep=True`` nothing is sent by the wall clock either, so a starved process (a
+busy machine, a slow callback) cannot end a cycle early: no keep-alive PULSE (any PULSE
+ends a cycle), no stop after a "pause" (a starved reader looks paused), and the OPEN,
+CONFIG and baud-switch waits answer SIPs, not timers (the emulator waits for the client
+anyway, up to its own lockstep timeout).
 """
 
 from __future__ import annotations
@@ -85,6 +90,9 @@ Listener = Callable[[float, bytes, object | None], None]
 #: ARIA's order for a robot left at another rate (docs/arcos-protocol.md §2.3 step 2).
 FALLBACK_BAUDS: tuple[int, ...] = (9600, 38400, 115200, 19200, 57600)
 _SIP_CYCLE_S = 0.1
+#: SYNC2's robot name from the p3dx emulator (``p3dx.emulator.Emulator``): ``lockstep`` only
+#: applies to it
+_EMULATOR_NAME = "p3dx-emulator"
 _PULSE = encode_command(Command.PULSE)
 _CONFIG = encode_command(Command.CONFIG, 1)
 _CLOSE = encode_command(Command.CLOSE, 1)
@@ -362,6 +370,9 @@ class ArcosClient:
             without ``wakeup``); others wait for data or the next deadline.
         pause_stop_s: a pause of the process (SIGSTOP) longer than this, with nothing sent
             meanwhile, makes the first packet out VEL 0 / RVEL 0 instead of a keep-alive.
+        lockstep: the robot is a lockstep emulator: nothing goes out by the wall clock (no
+            keep-alive, no stop after a pause; see the module docstring). Only honoured
+            when SYNC2 names the p3dx emulator: a robot keeps both.
     """
 
     def __init__(
@@ -374,6 +385,7 @@ class ArcosClient:
         ring_size: int = 32,
         read_timeout_s: float = 0.05,
         pause_stop_s: float = 0.5,
+        lockstep: bool = False,
     ) -> None:
         if not (link_timeout_s > 0 and keepalive_s > 0 and read_timeout_s > 0 and pause_stop_s > 0):
             raise ValueError(
@@ -383,6 +395,7 @@ class ArcosClient:
         self._clock = clock
         self.link_timeout_s = float(link_timeout_s)
         self.keepalive_s = float(keepalive_s)
+        self.lockstep = bool(lockstep)
         self._read_timeout_s = float(read_timeout_s)
         # A pause longer than pause_stop_s shows as a wake-up at least pause_stop_s / 2 late
         # when no wait is longer than pause_stop_s / 2.
@@ -675,6 +688,11 @@ class ArcosClient:
                 "robot is on"
             )
         self.identity = identity
+        if self.lockstep and identity.name != _EMULATOR_NAME:
+            # a robot needs its keep-alive and the stop after a pause: safety first
+            log.warning("%s: lockstep asked for, but %r is not the p3dx emulator: ignored",
+                        self.url, identity.name)  # fmt: skip
+            self.lockstep = False
         log.info(
             "%s: synced at %d baud: %s / %s / %s",
             self.url,
@@ -791,18 +809,23 @@ class ArcosClient:
         self._stats.config_requests += 1
         t_open = time.monotonic()
         try:
-            ev = self.wait_sip(0.5)
+            # (lockstep: the first SIP comes whenever this process gets to read it; OPEN
+            # again would be wall time in the capture)
+            ev = self.wait_sip(max(0.5, self.link_timeout_s - 1.0) if self.lockstep else 0.5)
         except LinkLostError:
             self._raise_if_lost()
             log.info("%s: no SIP 0.5 s after OPEN: sending OPEN again", self.url)
             self._write([encode_command(Command.OPEN, 1)])
+            # (longer with a longer link timeout: a starved process's SIPs are only late;
+            # 1 s, as ever, with the default 2 s)
+            second_s = max(1.0, self.link_timeout_s - 1.0)
             try:
-                ev = self.wait_sip(1.0)
+                ev = self.wait_sip(second_s)
             except LinkLostError:
                 self._raise_if_lost()
                 raise ConnectError(
                     f"{self.url}: the robot answered the handshake at {self._t.baud} baud "
-                    "but sent no SIP after OPEN (1.5 s, OPEN sent twice)"
+                    f"but sent no SIP after OPEN ({0.5 + second_s:g} s, OPEN sent twice)"
                 ) from None
         # Per SIP without a reply yet: a short wait for it, then PULSE to end the cycle and
         # CONFIG again on the next SIP. The reply thus arrives while a lockstep emulator
@@ -820,7 +843,9 @@ class ArcosClient:
                 self._write([_CONFIG])
                 self._stats.config_requests += 1
             asked = False
-            if self._config_event.wait(min(0.2, left)) and self.config is not None:
+            # (lockstep: no timer's PULSE may end a cycle; the reply is on its way anyway)
+            wait_s = left if self.lockstep else min(0.2, left)
+            if self._config_event.wait(wait_s) and self.config is not None:
                 break
             self._raise_if_lost()
             self._write([_PULSE])
@@ -866,8 +891,10 @@ class ArcosClient:
             log.info("%s: CONFIG AutoBaud is %r (not 2): staying at %d baud", self.url, auto, old)
             return False
         # Go right after a SIP, so no packet is in flight at the old rate (drain, as ARIA).
+        # A lockstep emulator sends nothing after a SIP until the client ends its cycle.
         latest = self._latest
-        if latest is None or time.monotonic() - latest.rx_mono > 0.02:
+        fresh = latest is not None and (self.lockstep or time.monotonic() - latest.rx_mono <= 0.02)
+        if not fresh:
             with contextlib.suppress(LinkLostError):
                 self.wait_sip(0.3, after=self._seq)
         self._write([encode_command(Command.HOSTBAUD, BAUD_TO_CODE[target])])
@@ -884,12 +911,18 @@ class ArcosClient:
         # at): then two SIPs. When no byte was anywhere on the way, the first SIP is proof.
         need = 1 if quiet else 2
         got = 0
-        while (left := timeout_s - (time.monotonic() - start)) > 0:
+        # Lockstep: PULSE per SIP only (one sent on a timer would end a cycle early), and
+        # the longest budget that still reverts before the reader's link timeout (which
+        # counts from the last SIP at the old rate): a starved process still switches.
+        budget_s = max(timeout_s, self.link_timeout_s - 0.5) if self.lockstep else timeout_s
+        while (left := budget_s - (time.monotonic() - start)) > 0:
             try:
-                seq = self.wait_sip(min(0.1, left), after=seq).seq
+                seq = self.wait_sip(left if self.lockstep else min(0.1, left), after=seq).seq
                 got += 1
             except LinkLostError:
                 self._raise_if_lost()
+                if self.lockstep:
+                    continue
             if got >= need:
                 self._stats.baud_switches += 1
                 log.info("%s: switched to %d baud", self.url, target)
@@ -1030,8 +1063,10 @@ class ArcosClient:
                 if now - self._last_sip_mono > self.link_timeout_s:
                     self._declare_lost(f"no SIP for {self.link_timeout_s:.3g} s")
                     return
-                if now - self._last_tx_mono >= self.keepalive_s and not self._closed:
-                    # (never while closing: the tail must stay VEL 0, RVEL 0, CLOSE)
+                if (now - self._last_tx_mono >= self.keepalive_s and not self._closed
+                        and not self.lockstep):  # fmt: skip
+                    # (never while closing: the tail must stay VEL 0, RVEL 0, CLOSE; never in
+                    # lockstep: a PULSE ends the emulator's cycle, and this one is wall-timed)
                     try:
                         self._write([_PULSE])
                         self._stats.keepalives += 1
@@ -1048,7 +1083,7 @@ class ArcosClient:
             due = min(due, self._last_rx_mono + 0.1 + 1e-3)
         if self._opened and not self._stop.is_set():
             due = min(due, self._last_sip_mono + self.link_timeout_s + 1e-3)
-            if not self._closed:
+            if not self._closed and not self.lockstep:
                 due = min(due, self._last_tx_mono + self.keepalive_s)
         return max(0.0, due - now)
 
@@ -1059,8 +1094,8 @@ class ArcosClient:
         the robot holds are stale: VEL 0 / RVEL 0 go out now, before any data is handed on
         and before any keep-alive. Returns True when the reader must end (write failed).
         """
-        if not self._opened or self._closed or self._stop.is_set():
-            return False
+        if not self._opened or self._closed or self._stop.is_set() or self.lockstep:
+            return False  # (lockstep: the emulator waits for us; a starved reader looks paused)
         if now - self._last_tx_mono < self.keepalive_s:
             return False
         log.info(

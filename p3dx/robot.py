@@ -1163,7 +1163,7 @@ class Robot:
             for k in range(max(1, sips_per_try)):
                 if k:
                     client.send_raw(pulse)
-                ev = client.wait_sip(1.0, after=seq)
+                ev = client.wait_sip(self._sip_wait_s(), after=seq)
                 seq = ev.seq
                 last = self._state_of(ev)
                 if last.estop:
@@ -1176,6 +1176,12 @@ class Robot:
                     log.info("%s: motors enabled (attempt %d)", self.url, attempt + 1)
                     return last
         raise MotorsDisabledError(self._why_off(last, f"after {tries} ENABLE 1 commands"))
+
+    def _sip_wait_s(self) -> float:
+        """How long (real s) a wait inside a call waits for each SIP: the link timeout (at
+        least 1 s). Only the link timeout says the link is gone; a shorter wait failed a
+        starved process (a busy machine) whose SIPs were merely late."""
+        return max(1.0, float(getattr(self._client, "link_timeout_s", 1.0)))
 
     def _why_off(self, st: RobotState | None, when: str) -> str:
         causes = ["the MOTORS button / motor power switch"]
@@ -1231,7 +1237,7 @@ class Robot:
             if st is not None and abs(st.v_m_s) < 1e-3 and abs(st.omega_rad_s) < 0.01:
                 break
             client.send_raw(pulse)  # ends the cycle (lockstep); feeds the watchdog
-            ev = client.wait_sip(1.0, after=seq)
+            ev = client.wait_sip(self._sip_wait_s(), after=seq)
             seq = ev.seq
             st = self._state_of(ev)
         self._odo_reset_seq = None
@@ -1242,7 +1248,7 @@ class Robot:
                     client.send_raw(seto, pulse)  # PULSE ends the cycle (lockstep)
                 else:
                     client.send_raw(pulse)
-                ev = client.wait_sip(1.0, after=seq)
+                ev = client.wait_sip(self._sip_wait_s(), after=seq)
                 seq = ev.seq
                 st = self._state_of(ev)
                 done = self._odo_reset_seq
@@ -1684,6 +1690,7 @@ def connect(
     capture: str | Path | IO[str] | None = None,
     capture_settings: dict[str, object] | None = None,
     capture_max_bytes: int | None = DEFAULT_MAX_BYTES,
+    lockstep: bool = False,
 ) -> Robot:
     """Open ``url``, handshake and return a :class:`Robot` (use it as a context manager).
 
@@ -1713,6 +1720,11 @@ def connect(
             first SYNC0 on; closed with the robot.
         capture_max_bytes: the capture's size cap (:class:`p3dx.recording.CaptureWriter`'s
             ``max_bytes``: past it only the last records are kept; ``None`` = no cap).
+        lockstep: ``url`` is a lockstep emulator (with ``clock`` its ``sim_time``): nothing
+            is sent by the wall clock (no keep-alive PULSE, no stop after a pause), so a
+            starved process cannot end one of its cycles early and the run's bytes do not
+            depend on the machine's load. Ignored, with a warning, unless SYNC2 names the
+            p3dx emulator.
 
     Raises:
         TransportError: the port cannot be opened (missing device at once, permission...).
@@ -1751,8 +1763,9 @@ def connect(
                 writer.close()
             raise
         client = ArcosClient(
-            transport, clock=clock, link_timeout_s=link_timeout_s, keepalive_s=keepalive_s
-        )
+            transport, clock=clock, link_timeout_s=link_timeout_s, keepalive_s=keepalive_s,
+            lockstep=lockstep,
+        )  # fmt: skip
         robot = Robot(
             client,
             params=params,

@@ -461,6 +461,8 @@ class RobotSession:
             raise UsageError("no port to connect to")
         kw = dict(self._connect)
         kw.setdefault("clock", client_clock(self.link, self.handle))
+        # lockstep: no wall-timed keep-alive may end one of the emulator's cycles
+        kw.setdefault("lockstep", self.link.lockstep and self.handle is not None)
         self.robot = p3dx.connect(url, baud=self.link.baud, switch_baud=self.link.switch_baud, **kw)
         for hook in list(_OPEN_HOOKS):
             try:
