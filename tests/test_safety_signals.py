@@ -209,7 +209,10 @@ def test_second_ctrl_c_during_the_loops_stop_keeps_the_run_summary(
 
 def test_two_quick_ctrl_c_to_a_subprocess_leave_consistent_files(tmp_path: Path) -> None:
     d = tmp_path / "r"
-    proc = subprocess.Popen([*_p3dx(), "track", "--stale", "2", "--out", str(d)],
+    # --stale 10 (and with it a 10.5 s link timeout, which the motor-enable wait follows):
+    # at load 6 this process (its real-time emulator and its client) was once starved 4 s,
+    # and the link was declared lost; the signals are what this test is about.
+    proc = subprocess.Popen([*_p3dx(), "track", "--stale", "10", "--out", str(d)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     log_csv = d / "log.csv"
     _wait_until(lambda: log_csv.exists() and log_csv.read_text().count("\n") > 8, "rows", proc)
