@@ -12,7 +12,6 @@ import argparse
 import math
 import signal
 import sys
-import threading
 import time
 from types import FrameType
 
@@ -135,6 +134,10 @@ def _address(text: str) -> tuple[str, int]:
     return host or "127.0.0.1", number
 
 
+class _StopServing(BaseException):
+    """Ctrl-C or SIGTERM while serving (raised by the signal handler, out of the sleep)."""
+
+
 def run(args: argparse.Namespace) -> int:
     """Start the emulator, print where it is, and serve until Ctrl-C or SIGTERM."""
     from p3dx.emulator import Emulator, FaultPlan, serve_pty, serve_tcp
@@ -182,12 +185,17 @@ def run(args: argparse.Namespace) -> int:
             text = f"--name: {text}"
         return error_line("emulate", text, 2)
 
-    stop = threading.Event()
     received: list[int] = []
+    serving = [False]
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
+        # Not threading.Event.set(): the handler runs on the main thread, and if that
+        # thread holds the Event's lock (inside wait()) at that moment, set() waits for
+        # it forever (seen once: SIGTERM left the process hanging).
         received.append(signum)
-        stop.set()
+        if serving[0]:
+            serving[0] = False
+            raise _StopServing
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -223,12 +231,19 @@ def run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
                 flush=True,
             )
-            while not stop.wait(0.5):
-                if handle.error is not None:
-                    print(
-                        f"p3dx emulate: error: the server stopped: {handle.error}", file=sys.stderr
-                    )
-                    return 1
+            serving[0] = not received
+            try:
+                while serving[0]:
+                    time.sleep(0.5)  # a signal's handler ends it at once (_StopServing)
+                    if handle.error is not None:
+                        serving[0] = False
+                        print(
+                            f"p3dx emulate: error: the server stopped: {handle.error}",
+                            file=sys.stderr,
+                        )
+                        return 1
+            except _StopServing:
+                pass
         try:  # on a terminal, over the "^C" it echoed
             start = "\r" if sys.stderr.isatty() else ""
         except (AttributeError, ValueError):
