@@ -5,7 +5,7 @@ Layer: ``p3dx.emulator``; imports only ``p3dx.protocol``, ``p3dx.params`` and
 
     from p3dx.emulator import Emulator, serve_pty
     with serve_pty(Emulator(dynamics="ideal"), clock="lockstep") as emu:
-        robot = p3dx.connect(emu.url, clock=emu.sim_time)   # emu.path is /dev/pts/N
+        robot = p3dx.connect(emu.url, clock=emu.sim_time, lockstep=True)  # /dev/pts/N
 
 - :class:`Emulator` (``server.py``): the sans-I/O robot side and its physics model.
 - :class:`RobotModel`, :class:`Dynamics`, :data:`PRESETS` (``model.py``): the physics.

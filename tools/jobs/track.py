@@ -384,9 +384,10 @@ def _drive(
     )
     robot: Any = None
     if settings.link.lockstep:
-        # A lockstep cycle ends on any PULSE: a wait for an import after the session opens
-        # would let the reader's wall-clock keep-alives advance the emulated clock, and the
-        # loop would start on a SIP that depends on the machine's load.
+        # A wait for an import after the session opens would leave a SIP unanswered: the
+        # client sends no keep-alive in lockstep, but past its lockstep timeout (1 s) the
+        # emulator moves on alone, and the loop would start on a SIP that depends on the
+        # machine's load.
         _warm_imports().join()
     t_wall = time.monotonic()
     try:
