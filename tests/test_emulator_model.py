@@ -322,7 +322,11 @@ def test_step_chunks_gives_the_floats_of_one_step_per_chunk(
             m.hold = hold
         marks = sorted(i for i in mark_set if i < len(dts))
         seen: list[list[float]] = []
-        fused._step_chunks(dts, marks, lambda: seen.append([getattr(fused, a) for a in _STATE]))
+
+        def mark(seen: list[list[float]] = seen) -> None:
+            seen.append([getattr(fused, a) for a in _STATE])
+
+        fused._step_chunks(dts, marks, mark)
         expected = []
         for i, dt in enumerate(dts):
             ref.step(dt)
