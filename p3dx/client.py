@@ -31,9 +31,9 @@ its cycle anyway when the SIP does not come), and ``close()`` lets the SIP of a 
 session gives the same capture, byte for byte and time stamp for time stamp, every run.
 With ``lockstep=True`` nothing is sent by the wall clock either, so a starved process (a
 busy machine, a slow callback) cannot end a cycle early: no keep-alive PULSE (any PULSE
-ends a cycle), no stop after a "pause" (a starved reader looks paused), and the OPEN,
-CONFIG and baud-switch waits answer SIPs, not timers (the emulator waits for the client
-anyway, up to its own lockstep timeout).
+ends a cycle), no stop after a "pause" (a starved reader looks paused), and the SYNC,
+OPEN, CONFIG and baud-switch waits answer replies and SIPs, not timers (the emulator waits
+for the client anyway, up to its own lockstep timeout).
 """
 
 from __future__ import annotations
@@ -371,8 +371,9 @@ class ArcosClient:
         pause_stop_s: a pause of the process (SIGSTOP) longer than this, with nothing sent
             meanwhile, makes the first packet out VEL 0 / RVEL 0 instead of a keep-alive.
         lockstep: the robot is a lockstep emulator: nothing goes out by the wall clock (no
-            keep-alive, no stop after a pause; see the module docstring). Only honoured
-            when SYNC2 names the p3dx emulator: a robot keeps both.
+            keep-alive, no stop after a pause, no SYNC sent again after 0.3 s; see the
+            module docstring). From SYNC2 on only honoured when it names the p3dx emulator:
+            a robot keeps the keep-alive and the stop after a pause.
     """
 
     def __init__(
@@ -716,6 +717,9 @@ class ArcosClient:
         step = 0
         misses = 0
         replies = 0
+        # lockstep: a starved reader's echo is late, not missing (a SYNC sent again would be
+        # wall time in the capture); the link timeout, as for the SIPs after OPEN
+        step_s = max(s.step_timeout_s, self.link_timeout_s) if self.lockstep else s.step_timeout_s
         while misses < tries and replies < 30:
             if time.monotonic() >= deadline:
                 raise ConnectionTimeout(
@@ -724,10 +728,10 @@ class ArcosClient:
                 )
             hs.step = f"SYNC{step} at {baud} baud"
             self._write([_SYNC[step]])
-            pkt = self._next_hs_packet(min(s.step_timeout_s, max(0.0, deadline - time.monotonic())))
+            pkt = self._next_hs_packet(min(step_s, max(0.0, deadline - time.monotonic())))
             if pkt is None:
                 misses += 1
-                hs.detail = f"no reply within {s.step_timeout_s} s ({misses} tries)"
+                hs.detail = f"no reply within {step_s:g} s ({misses} tries)"
                 step = 0
                 continue
             replies += 1

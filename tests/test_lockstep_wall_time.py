@@ -5,7 +5,8 @@ keep-alive after 0.5 s of silence) or a stop sent because the reader woke late (
 like a SIGSTOP pause) would shift the run by a cycle whenever the process is starved for
 half a second. With ``lockstep=True`` the client sends nothing by the wall clock. Here one
 session is starved on purpose: the reader thread is held up 0.7 s by a slow tap at chosen
-SIPs (during OPEN/CONFIG, the baud switch, the motor-enable wait and the control loop), and
+packets (the SYNC echoes, OPEN/CONFIG, the baud switch, the motor-enable wait, a motion
+primitive and the control loop), and
 the main thread sleeps 0.7 s between steps and between cycles; its capture is byte for byte
 and time stamp for time stamp the one of an unstarved session (with ``lockstep=False`` the
 starved run loses two cycles to keep-alives and pause stops).
@@ -26,36 +27,44 @@ import p3dx
 from controller.laws import FuzzyTracker
 from controller.loop import ControlLoop, CycleRow, ExitReason
 from controller.trajectories import FigureEight
+from p3dx.client import ArcosClient, ClientStats, ConnectSettings
 from p3dx.emulator.serve import serve_pty
 from p3dx.emulator.server import Emulator
 from p3dx.protocol import SIP_TYPES, Command
-from p3dx.recording import read_capture
+from p3dx.recording import CaptureWriter, read_capture
+from p3dx.robot import Robot
+from p3dx.transport import open_transport
 
 pytestmark = pytest.mark.e2e
 
 #: Longer than the keep-alive (0.5 s) and the reader's pause limit; well inside the link
 #: timeout and the loop's stale limit given below (a starved run is slow, not lost).
 STARVE_S = 0.7
-#: SIPs (1 = the first) at which the reader is held up: OPEN/CONFIG, the baud switch, the
-#: motor-enable wait, a primitive's wait, the control loop.
+#: Packets received (1 = the first) at which the reader is held up: the SYNC0 and SYNC1
+#: echoes, and SIPs: OPEN/CONFIG, the baud switch, the motor-enable wait, a primitive's
+#: wait, the control loop.
+SLOW_PACKETS = frozenset({1, 2})
 SLOW_SIPS = frozenset({1, 2, 4, 9, 30})
 #: Control cycles after which the main thread sleeps.
 SLOW_CYCLES = frozenset({5, 12})
 
 
-def _session(path: Path, *, starve: bool) -> tuple[p3dx.client.ClientStats, int]:
+def _session(path: Path, *, starve: bool) -> tuple[ClientStats, int]:
     """Connect, enable, a primitive, 3 s of the fuzzy law on the eight, stop, close;
     returns the client's counters and how many times a thread was starved."""
-    sips = 0
+    packets = sips = 0
     starved = 0
 
     def slow_tap(direction: str, t_s: float, raw: bytes, packet: object | None) -> None:
-        nonlocal sips, starved
-        if direction == "rx" and len(raw) > 3 and raw[3] in SIP_TYPES:
-            sips += 1
-            if starve and sips in SLOW_SIPS:
-                starved += 1
-                time.sleep(STARVE_S)
+        nonlocal packets, sips, starved
+        if direction != "rx":
+            return
+        packets += 1
+        is_sip = len(raw) > 3 and raw[3] in SIP_TYPES
+        sips += is_sip
+        if starve and (packets in SLOW_PACKETS or (is_sip and sips in SLOW_SIPS)):
+            starved += 1
+            time.sleep(STARVE_S)
 
     def nap() -> None:
         nonlocal starved
@@ -70,11 +79,16 @@ def _session(path: Path, *, starve: bool) -> tuple[p3dx.client.ClientStats, int]
     # The emulator's own lockstep timeout (1 s by default) and the link timeout are the
     # wall-time limits left, for a client that is gone: set beyond the starvation here.
     with serve_pty(Emulator(), clock="lockstep", lockstep_timeout_s=60.0) as h:
-        robot = p3dx.connect(h.url, clock=h.sim_time, capture=path, lockstep=True,
-                             link_timeout_s=30.0, command_timeout_s=None)  # fmt: skip
-        with robot:
-            robot.add_tap(slow_tap)
-            assert robot.client.lockstep  # honoured: SYNC2 named the p3dx emulator
+        # p3dx.connect's steps, with the slow tap in place from the first byte on
+        client = ArcosClient(open_transport(h.url, baud=9600), clock=h.sim_time,
+                             link_timeout_s=30.0, lockstep=True)  # fmt: skip
+        robot = Robot(client, command_timeout_s=None)
+        writer = CaptureWriter(path, settings={"url": h.url})
+        client.add_tap(writer)
+        client.add_tap(slow_tap)
+        with writer, robot:
+            client.connect(ConnectSettings(baud=9600, switch_baud=38400))
+            assert client.lockstep  # honoured: SYNC2 named the p3dx emulator
             robot.enable_motors()
             nap()  # the enabling SIP waits for its answer meanwhile
             robot.move(0.2)
@@ -93,7 +107,7 @@ def test_a_starved_lockstep_session_gives_the_same_capture_as_an_unstarved_one(
     quiet, starved = tmp_path / "quiet.jsonl", tmp_path / "starved.jsonl"
     stats_quiet, _ = _session(quiet, starve=False)
     stats_starved, naps = _session(starved, starve=True)
-    assert naps == len(SLOW_SIPS) + 2 + len(SLOW_CYCLES)  # every starvation happened
+    assert naps == len(SLOW_PACKETS) + len(SLOW_SIPS) + 2 + len(SLOW_CYCLES)  # all happened
     a = [(r.t_s, r.direction, r.raw) for r in read_capture(quiet).records]
     b = [(r.t_s, r.direction, r.raw) for r in read_capture(starved).records]
     assert a == b
