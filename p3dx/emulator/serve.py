@@ -7,8 +7,11 @@ server, named ``p3dx-emulator-pty`` / ``p3dx-emulator-tcp``, joined by
 Clocks (DESIGN §5):
 
 - ``"real"``: SIPs at absolute deadlines ``t0 + k·cycle``; a late wake-up skips the missed
-  ticks (counted in ``counters.tick_overruns``) instead of sending them back to back. The
-  model is advanced to the current time before each command is applied.
+  ticks (counted in ``counters.tick_overruns``) instead of sending them back to back. Each
+  command applies at its arrival time: the model is advanced to it first. Set-points with no
+  reply (PULSE, VEL, RVEL, STOP, VEL2) are kept with that time and applied in the next
+  wake-up that needs the model, so a 10 Hz cycle runs its physics once
+  (docs/emulator-pacing.md).
 - a float ``N``: the same, N times faster (cycle ``0.1/N`` s of wall time).
 - ``"lockstep"``: after each SIP the loop waits for the client's cycle to finish (an RVEL,
   VEL2, PULSE, STOP or CLOSE, or ``lockstep_timeout_s`` = 1 s after the SIP), then
