@@ -168,3 +168,42 @@ def test_a_partial_packet_in_the_emulator_stops_deferral() -> None:
         r.close()
         os.close(slave)
         os.close(r.link.fd)  # type: ignore[union-attr]
+
+
+def test_set_points_read_before_close_are_applied() -> None:
+    """A real-clock emulator stopped between a client's VEL and the next tick still counts
+    that VEL (the counters `p3dx emulate` prints at exit), applied at its arrival time."""
+    import threading
+
+    from p3dx.emulator import serve_pty
+
+    em = Emulator()
+    seen = threading.Event()
+    vel = cmd(Command.VEL, 300)
+    with serve_pty(em, clock="real", pace=False) as h:
+        h.add_tap(lambda d, t, data: seen.set() if d == "rx" and vel in data else None)
+        fd = os.open(h.path or "", os.O_RDWR | os.O_NOCTTY)
+        try:
+            os.write(fd, cmd(0) + cmd(1) + cmd(2) + cmd(Command.OPEN))
+            assert wait(lambda: em.is_open)
+            os.write(fd, cmd(Command.ENABLE, 1))
+            assert wait(lambda: em.is_open and em.motors_enabled)
+            before = em.counters.commands
+            os.write(fd, vel)
+            assert seen.wait(10.0)
+        finally:
+            h.close()
+            os.close(fd)
+    assert em.counters.commands == before + 1
+    assert em.model._v_cmd == 0.3
+
+
+def wait(cond: object, timeout_s: float = 10.0) -> bool:
+    import time
+
+    end = time.monotonic() + timeout_s
+    while not cond():  # type: ignore[operator]
+        if time.monotonic() >= end:
+            return False
+        time.sleep(0.005)
+    return True

@@ -779,6 +779,7 @@ class _Runner:
                     missed = int((now - next_tick) / period) + 1
                     em.counters.tick_overruns += missed
                     next_tick += missed * period
+        self._sync()  # set-points read since the last tick count (and show in the counters)
 
     def _loop_lockstep(self) -> None:
         em = self.emulator
