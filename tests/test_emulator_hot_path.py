@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import random
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -170,40 +171,73 @@ def test_a_partial_packet_in_the_emulator_stops_deferral() -> None:
         os.close(r.link.fd)  # type: ignore[union-attr]
 
 
-def test_set_points_read_before_close_are_applied() -> None:
-    """A real-clock emulator stopped between a client's VEL and the next tick still counts
-    that VEL (the counters `p3dx emulate` prints at exit), applied at its arrival time."""
-    import threading
-
-    from p3dx.emulator import serve_pty
-
-    em = Emulator()
-    seen = threading.Event()
-    vel = cmd(Command.VEL, 300)
-    with serve_pty(em, clock="real", pace=False) as h:
-        h.add_tap(lambda d, t, data: seen.set() if d == "rx" and vel in data else None)
-        fd = os.open(h.path or "", os.O_RDWR | os.O_NOCTTY)
-        try:
-            os.write(fd, cmd(0) + cmd(1) + cmd(2) + cmd(Command.OPEN))
-            assert wait(lambda: em.is_open)
-            os.write(fd, cmd(Command.ENABLE, 1))
-            assert wait(lambda: em.is_open and em.motors_enabled)
-            before = em.counters.commands
-            os.write(fd, vel)
-            assert seen.wait(10.0)
-        finally:
-            h.close()
-            os.close(fd)
-    assert em.counters.commands == before + 1
-    assert em.model._v_cmd == 0.3
+def test_set_points_read_before_the_loop_stops_are_applied() -> None:
+    """A real-clock loop stopped between a client's VEL and the next tick still applies
+    (and counts, in what `p3dx emulate` prints at exit) that VEL, at its arrival time."""
+    em = opened()
+    r, slave = runner(em)
+    try:
+        r.sim_time = lambda: em.time_s + 0.03  # type: ignore[method-assign]
+        before = em.counters.commands
+        r._feed(cmd(Command.VEL, 300), None)
+        assert r._deferred
+        r.stop.set()
+        r._loop_real()  # returns at once: the loop is stopping
+        assert em.counters.commands == before + 1
+        assert em.model._v_cmd == 0.3
+    finally:
+        r.close()
+        os.close(slave)
+        os.close(r.link.fd)  # type: ignore[union-attr]
 
 
-def wait(cond: object, timeout_s: float = 10.0) -> bool:
-    import time
+CONTROLS = {
+    "cut after a stop": (
+        lambda em: None,
+        lambda em: em.disconnect(),
+    ),
+    "e-stop held while a VEL came, released before the tick": (
+        lambda em: em.press_estop(),
+        lambda em: em.release_estop(),
+    ),
+    "stall after a VEL": (
+        lambda em: None,
+        lambda em: em.stall(True, False),
+    ),
+}
 
-    end = time.monotonic() + timeout_s
-    while not cond():  # type: ignore[operator]
-        if time.monotonic() >= end:
-            return False
-        time.sleep(0.005)
-    return True
+
+@pytest.mark.parametrize("name", sorted(CONTROLS))
+def test_a_control_set_after_deferred_set_points_applies_after_them(name: str) -> None:
+    """A runtime control (another thread's disconnect(), press_estop()...) set between a
+    set-point's arrival and the next tick applies after that set-point, as it would if
+    the set-point had been applied at once: the deferral must not move it earlier."""
+    before, after = CONTROLS[name]
+    em, ref = opened(), opened()
+    for e in (em, ref):
+        e.feed(cmd(Command.VEL, 400))
+        e.advance(2.0)
+    r, slave = runner(em)
+    clock = [em.time_s]
+    r.sim_time = lambda: clock[0]  # type: ignore[method-assign]
+    try:
+        data = cmd(Command.VEL, 0) if name.startswith("cut") else cmd(Command.VEL, -200)
+        before(em)
+        before(ref)
+        clock[0] += 0.03
+        r._feed(data, None)
+        ref.advance(clock[0] - ref.time_s)
+        ref.feed(data)
+        after(em)
+        after(ref)
+        clock[0] += 0.07
+        r._sync()
+        ref.advance(clock[0] - ref.time_s)
+        assert state(em) == state(ref)
+        assert em.model._v_cmd == ref.model._v_cmd
+        assert em.counters == ref.counters
+        assert em.motors_enabled == ref.motors_enabled
+    finally:
+        r.close()
+        os.close(slave)
+        os.close(r.link.fd)  # type: ignore[union-attr]

@@ -288,8 +288,9 @@ class _Runner:
         self._rx_client_baud: int | None = None  # the client's speed at the last read
         self._idle_since: float | None = None  # TCP: connected with no session since then
         self._closing: list[tuple[socket.socket, float]] = []  # TCP: refused, being drained
-        # real clocks: (emulated arrival time s, bytes) of set-points not yet applied
-        self._deferred: list[tuple[float, bytes]] = []
+        # real clocks: set-points not yet applied, with their emulated arrival time (s) and
+        # the emulator's runtime controls then
+        self._deferred: list[tuple[float, bytes, tuple[bool, bool, tuple[bool, bool]]]] = []
         self._wall0 = time.monotonic()
         self._sim0 = emulator.time_s
         self.thread = threading.Thread(target=self._main, name=f"p3dx-emulator-{kind}", daemon=True)
@@ -316,11 +317,14 @@ class _Runner:
         application gives, done in the next wake-up that needs the model anyway."""
         em = self.emulator
         deferred, self._deferred = self._deferred, []
-        for t, data in deferred:
-            dt = t - em.time_s
-            if dt > 0:
-                em.advance(dt)
-            self._enqueue(em.feed_out(data))
+        for t, data, controls in deferred:
+            # the runtime controls as they were when the bytes came (one set since, e.g.
+            # disconnect(), applies after them, as it would have without the deferral)
+            with em.controls_as(controls):
+                dt = t - em.time_s
+                if dt > 0:
+                    em.advance(dt)
+                self._enqueue(em.feed_out(data))
 
     # ---------------------------------------------------------------- events
     def _event(self, text: str) -> None:
@@ -538,7 +542,7 @@ class _Runner:
             # A 10 Hz client's VEL/RVEL (or PULSE) between SIPs: no reply to send, so the
             # model is not advanced for it now but at the next tick (or read that needs
             # it), from this arrival time: one physics pass per cycle, not two.
-            self._deferred.append((self.sim_time(), data))
+            self._deferred.append((self.sim_time(), data, em.controls()))
             return
         self._sync()
         if client_baud is not None and client_baud != em.baud:

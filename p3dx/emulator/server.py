@@ -51,10 +51,13 @@ ignored and counted; bad checksums and unframed bytes are counted by the deframe
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import random
 import struct
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from types import MappingProxyType
@@ -351,7 +354,9 @@ class Emulator:
         # when a session ends (docs/emulator-baud.md); E-stall is kept as on the robot.
         self.host_baud_code = 0
         self._estall = True
-        # Runtime controls (set from any thread; applied by the serve thread).
+        # Runtime controls (set from any thread, under _controls_lock; applied by the serve
+        # thread at its next feed, tick or advance).
+        self._controls_lock = threading.Lock()
         self._manual_estop = False
         self._manual_stall = (False, False)
         self._manual_battery: float | None = None
@@ -472,15 +477,38 @@ class Emulator:
     # tick or advance, which the serve thread runs.
     def press_estop(self) -> None:
         """Press the red STOP button: motors disabled at once, FLAGS bit 5 set."""
-        self._manual_estop = True
+        with self._controls_lock:
+            self._manual_estop = True
 
     def release_estop(self) -> None:
         """Release the button; the motors stay disabled until ENABLE 1 (as on the robot)."""
-        self._manual_estop = False
+        with self._controls_lock:
+            self._manual_estop = False
 
     def stall(self, left: bool, right: bool) -> None:
         """Stall (True) or free (False) each wheel: it stops turning, stall bit 0/8 set."""
-        self._manual_stall = (bool(left), bool(right))
+        with self._controls_lock:
+            self._manual_stall = (bool(left), bool(right))
+
+    def controls(self) -> tuple[bool, bool, tuple[bool, bool]]:
+        """The runtime controls now: (e-stop pressed, link cut, (left, right) stalled)."""
+        return (self._manual_estop, self._manual_cut, self._manual_stall)
+
+    @contextlib.contextmanager
+    def controls_as(self, controls: tuple[bool, bool, tuple[bool, bool]]) -> Iterator[None]:
+        """Run the block with the runtime controls as they were (:meth:`controls`), then
+        put back those set since.
+
+        For the serve loop applying set-points late, at their arrival time: a control set
+        after they arrived must not apply before them. The setters wait meanwhile.
+        """
+        with self._controls_lock:
+            now = self.controls()
+            self._manual_estop, self._manual_cut, self._manual_stall = controls
+            try:
+                yield
+            finally:
+                self._manual_estop, self._manual_cut, self._manual_stall = now
 
     def set_battery(self, volts: float | None) -> None:
         """Make the battery read ``volts`` (0–25.5 V); None goes back to the default.
@@ -494,16 +522,19 @@ class Emulator:
 
     def disconnect(self) -> None:
         """Cut the link: nothing passes either way until :meth:`reconnect` (TCP: closed)."""
-        self._manual_cut = True
+        with self._controls_lock:
+            self._manual_cut = True
 
     def reconnect(self) -> None:
         """Restore a link cut by :meth:`disconnect`."""
-        self._manual_cut = False
+        with self._controls_lock:
+            self._manual_cut = False
 
     def end_session(self, reason: str) -> None:
         """End an open session as CLOSE does (the serve loop calls it when a TCP client
         leaves) and clear a manual link cut."""
-        self._manual_cut = False
+        with self._controls_lock:
+            self._manual_cut = False
         if self._open:
             log.info("session closed: %s", reason)
             self._close()
