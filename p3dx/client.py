@@ -718,8 +718,12 @@ class ArcosClient:
         misses = 0
         replies = 0
         # lockstep: a starved reader's echo is late, not missing (a SYNC sent again would be
-        # wall time in the capture); the link timeout, as for the SIPs after OPEN
-        step_s = max(s.step_timeout_s, self.link_timeout_s) if self.lockstep else s.step_timeout_s
+        # wall time in the capture), so the wait stretches to the link timeout, as for the
+        # SIPs after OPEN; but only once this rate has answered, or bytes have come that the
+        # reader has not handed over yet: a silent port (or a robot at another rate) costs
+        # the short step, as without lockstep, and the other rates are still tried
+        step_s = s.step_timeout_s
+        long_s = max(step_s, self.link_timeout_s) if self.lockstep else step_s
         while misses < tries and replies < 30:
             if time.monotonic() >= deadline:
                 raise ConnectionTimeout(
@@ -727,11 +731,18 @@ class ArcosClient:
                     f"(tried {', '.join(map(str, hs.bauds_tried))} baud; at SYNC{step})"
                 )
             hs.step = f"SYNC{step} at {baud} baud"
+            deframed = self._deframer.packets
             self._write([_SYNC[step]])
             pkt = self._next_hs_packet(min(step_s, max(0.0, deadline - time.monotonic())))
+            waited_s = step_s
+            if pkt is None and long_s > step_s and (replies or self._deframer.packets != deframed):
+                pkt = self._next_hs_packet(
+                    min(long_s - step_s, max(0.0, deadline - time.monotonic()))
+                )
+                waited_s = long_s
             if pkt is None:
                 misses += 1
-                hs.detail = f"no reply within {step_s:g} s ({misses} tries)"
+                hs.detail = f"no reply within {waited_s:g} s ({misses} tries)"
                 step = 0
                 continue
             replies += 1
@@ -815,10 +826,11 @@ class ArcosClient:
         try:
             # (lockstep: the first SIP comes whenever this process gets to read it; OPEN
             # again would be wall time in the capture)
-            ev = self.wait_sip(max(0.5, self.link_timeout_s - 1.0) if self.lockstep else 0.5)
+            first_s = max(0.5, self.link_timeout_s - 1.0) if self.lockstep else 0.5
+            ev = self.wait_sip(first_s)
         except LinkLostError:
             self._raise_if_lost()
-            log.info("%s: no SIP 0.5 s after OPEN: sending OPEN again", self.url)
+            log.info("%s: no SIP %g s after OPEN: sending OPEN again", self.url, first_s)
             self._write([encode_command(Command.OPEN, 1)])
             # (longer with a longer link timeout: a starved process's SIPs are only late;
             # 1 s, as ever, with the default 2 s)
@@ -829,7 +841,7 @@ class ArcosClient:
                 self._raise_if_lost()
                 raise ConnectError(
                     f"{self.url}: the robot answered the handshake at {self._t.baud} baud "
-                    f"but sent no SIP after OPEN ({0.5 + second_s:g} s, OPEN sent twice)"
+                    f"but sent no SIP after OPEN ({first_s + second_s:g} s, OPEN sent twice)"
                 ) from None
         # Per SIP without a reply yet: a short wait for it, then PULSE to end the cycle and
         # CONFIG again on the next SIP. The reply thus arrives while a lockstep emulator

@@ -18,6 +18,7 @@ it on. This test sets it beyond its starvation.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -30,6 +31,7 @@ from controller.trajectories import FigureEight
 from p3dx.client import ArcosClient, ClientStats, ConnectSettings
 from p3dx.emulator.serve import serve_pty
 from p3dx.emulator.server import Emulator
+from p3dx.errors import P3dxError
 from p3dx.protocol import SIP_TYPES, Command
 from p3dx.recording import CaptureWriter, read_capture
 from p3dx.robot import Robot
@@ -124,3 +126,18 @@ def test_lockstep_is_not_honoured_by_a_robot_that_is_not_the_emulator() -> None:
     ):
         assert not robot.client.lockstep
         robot.client.send(Command.PULSE)
+
+
+@pytest.mark.parametrize("lockstep", [False, True])
+def test_lockstep_connect_to_a_silent_port_still_tries_every_rate(lockstep: bool) -> None:
+    """The long lockstep waits for a SYNC echo apply only once the port has answered (or
+    bytes are on their way): a silent port gives the same verdict, every rate tried,
+    with lockstep as without (a robot left at 19200 or 57600 is still found)."""
+    master, slave = os.openpty()
+    try:
+        with pytest.raises(P3dxError) as err:
+            p3dx.connect(os.ttyname(slave), lockstep=lockstep)
+        assert "tried 9600, 38400, 115200, 19200, 57600 baud" in str(err.value)
+    finally:
+        os.close(master)
+        os.close(slave)
