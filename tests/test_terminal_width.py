@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import itertools
 import os
 import pty
 import select
@@ -475,3 +476,22 @@ def test_cli_message_cuts_the_advice_then_the_url_never_the_reason() -> None:
     line = cli_message(plain, cut=True)  # it does not: the host's middle goes
     assert line.startswith("cannot open socket://") and "...", line
     assert line.endswith("org:8101: Name or service not known") and len(line) <= 65, line
+
+
+@pytest.mark.parametrize("width", range(20, 81, 3))
+def test_wrapped_lines_keep_each_number_with_its_unit(width: int) -> None:
+    """A wrapped outcome never ends a line in a bare number whose unit starts the next
+    ("0.50 / s ago"): the pair moves as one word; the text is otherwise unchanged."""
+    from tools.term import wrap
+
+    text = (
+        "p3dx track: link lost: no SIP within 0.5 s (last one 0.50 s ago); VEL 0 sent at "
+        "12.3 s, battery 13.0 V, peak 0.318 m/s, 12 % of cycles late, 38400 baud"
+    )
+    lines = wrap(text, width)
+    assert all(len(line) <= width for line in lines if " " in line.strip())
+    assert " ".join(line.strip() for line in lines) == text
+    units = ("s", "V", "m/s", "%", "baud")
+    for a, b in itertools.pairwise(lines):
+        first = b.split()[0]
+        assert not (a.split()[-1].replace(".", "").isdigit() and first.rstrip(",;)") in units)

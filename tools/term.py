@@ -35,11 +35,19 @@ def terminal_width(stream: IO[str] | None = None, fallback: int = 80) -> int:
 
 def wrap(text: str, width: int) -> list[str]:
     """``text`` in lines of at most ``width`` columns, broken at spaces (a long word such as
-    a path stays whole, never split), the rest indented two spaces."""
+    a path stays whole, never split; a number stays with its unit: "0.50 s"), the rest
+    indented two spaces."""
+    import re
     import textwrap
 
-    return textwrap.wrap(text, width, break_long_words=False, break_on_hyphens=False,
-                         subsequent_indent="  ") or [""]  # fmt: skip
+    glued = re.sub(_NUMBER_UNIT, "\\1\x00\\2", text)  # \x00: no break here
+    lines = textwrap.wrap(glued, width, break_long_words=False, break_on_hyphens=False,
+                          subsequent_indent="  ")  # fmt: skip
+    return [line.replace("\x00", " ") for line in lines] or [""]
+
+
+#: A number and the unit after it ("2 s", "0.318 m/s", "13.0 V", "12 %"), kept on one line.
+_NUMBER_UNIT = r"(\d) (ms|s|m|mm|m/s|m/s\^2|rad|rad/s|deg|deg/s|V|%|Hz|baud|KB|MB)(?![\w/])"
 
 
 def fold(line: str, stream: IO[str] | None = None) -> list[str]:
