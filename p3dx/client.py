@@ -76,6 +76,7 @@ from p3dx.protocol import (
     decode_sip,
     encode_command,
 )
+from p3dx.protocol.sip import _mutable_twin
 from p3dx.transport import Transport
 
 log = logging.getLogger(__name__)
@@ -106,6 +107,9 @@ _T_CONFIG = int(PacketType.CONFIG)
 _T_IDENTITY = int(PacketType.IDENTITY)
 _T_RESET = int(PacketType.RESET)
 _T_RESET_DATA = int(PacketType.RESET_DATA)
+_C_SONAR = int(Command.SONAR)
+_DEBUG = logging.DEBUG
+_HAS_POLL = hasattr(select, "poll")
 
 
 def _is_sip_type(ptype: int) -> bool:
@@ -177,7 +181,7 @@ _GATES = threading.local()
 
 def _thread_gate() -> _PipeGate | _LockGate:
     """The calling thread's gate (made on its first wait)."""
-    if not hasattr(select, "poll"):
+    if not _HAS_POLL:
         return _LockGate()
     gate: _PipeGate | None = getattr(_GATES, "gate", None)
     if gate is None:
@@ -276,6 +280,12 @@ class LostSips:
         if slot is None:
             self._slot = t_s
             return self.lost
+        if not self._pending and 0.8 * cycle_s < t_s - slot < 1.2 * cycle_s:
+            # The usual SIP, one cycle after the last slot: below, k == 1 and the SIP is
+            # within a quarter cycle of the next slot, so nothing is lost and the SIP is
+            # the slot (the margins of 0.05 cycle are far above float rounding)
+            self._slot = t_s
+            return self.lost
         quarter = 0.25 * cycle_s
         k = math.floor((t_s - slot) / cycle_s + 0.25)
         if k >= 1:
@@ -314,6 +324,18 @@ class SipEvent:
 
 
 _set_extra = SipEvent.__dict__["extra"].__set__  # the slot's setter (not frozen __setattr__)
+# One SipEvent per SIP: built by its mutable twin (plain slot stores instead of one
+# object.__setattr__ call per field), then made a true (frozen) SipEvent
+_EVENT_TWIN = _mutable_twin(SipEvent)
+
+
+def _new_event(seq: int, t_s: float, rx_mono: float, raw: bytes, sip: MotorSIP) -> SipEvent:
+    twin = _EVENT_TWIN
+    if twin is None:
+        return SipEvent(seq, t_s, rx_mono, raw, sip)
+    ev = twin(seq, t_s, rx_mono, raw, sip)
+    ev.__class__ = SipEvent
+    return ev  # type: ignore[no-any-return]
 
 
 @dataclass(slots=True)
@@ -423,6 +445,9 @@ class ArcosClient:
         # SIP waiters: one gate each (a pipe, or a lock without poll); the reader opens them
         self._waiters: list[_PipeGate | _LockGate] = []
         self._stop = threading.Event()
+        # _stop.is_set() as a plain attribute (set just before _stop): the reader tests it
+        # several times per SIP, and Event.is_set is a Python call
+        self._stopping = False
         self._close_lock = threading.Lock()
         self._reader: threading.Thread | None = None
         self._hs_queue: queue.Queue[bytes] | None = None
@@ -572,14 +597,16 @@ class ArcosClient:
 
     def _write(self, packets: Sequence[bytes]) -> None:
         with self._write_lock:
-            if self._t.closed:
+            tr = self._t
+            if tr.closed:
                 raise LinkLostError(f"{self.url}: port is closed ({self._link_lost or 'closed'})")
             t = self._clock()
+            ring = self._ring
+            taps = self._taps
             for p in packets:
-                self._ring.append(("tx", t, p))
-                if p[3] == Command.SONAR and len(p) >= 9:
+                ring.append(("tx", t, p))
+                if p[3] == _C_SONAR and len(p) >= 9:
                     self._sonar_on = p[5] != 0 or p[6] != 0
-                taps = self._taps
                 if taps:
                     try:
                         decoded: object | None = decode_command(p)
@@ -591,17 +618,17 @@ class ArcosClient:
             # (a lockstep emulator replies at once), and close() then waited for one more
             # SIP than the robot would send.
             seq = self._seq
+            data = b"".join(packets)
             try:
-                self._t.write(b"".join(packets))
+                tr.write(data)
             except TransportError as exc:
                 self._declare_lost(f"write failed: {exc}", locked=True)
                 raise
             self._stats.tx_packets += len(packets)
             self._last_tx_mono = time.monotonic()
-            self._stop_seq = (
-                seq if len(packets) == 2 and (packets[0] + packets[1] == _STOP_PACKETS) else None
-            )
-            if log.isEnabledFor(logging.DEBUG):
+            # (two packets: their join is their concatenation)
+            self._stop_seq = seq if len(packets) == 2 and data == _STOP_PACKETS else None
+            if log.isEnabledFor(_DEBUG):
                 log.debug("tx %s", " | ".join(p.hex(" ") for p in packets))
         if self._written_hooks:
             self._after_write()
@@ -994,11 +1021,12 @@ class ArcosClient:
         ):
             return latest
         end = time.monotonic() + max(0.0, timeout_s)
+        gate = _thread_gate()  # (the thread's own: the same one on every round)
+        waiters = self._waiters
         while True:
             # Register first, then look: a SIP published after the look opens this gate
             # (the reader takes the list after publishing), so no wake-up is lost.
-            gate = _thread_gate()
-            self._waiters.append(gate)
+            waiters.append(gate)
             if self._closed:
                 self._drop_gate(gate)
                 raise NotConnectedError(f"{self.url}: client is closed")
@@ -1017,13 +1045,27 @@ class ArcosClient:
                     f"{self.url}: no SIP within {timeout_s:.3g} s (last one {age:.2f} s ago)"
                 )
             gate.wait(left)
+            # Woken: look before registering again (the usual wake-up is the SIP awaited;
+            # the conditions are the fast path's above); else drop the gate and go round.
+            latest = self._latest
+            if (
+                latest is not None
+                and latest.seq > after
+                and not self._closed
+                and (self._link_lost is None)
+            ):
+                self._drop_gate(gate)
+                return latest
             self._drop_gate(gate)  # (gone already when the waker took it)
 
     def _drop_gate(self, gate: _PipeGate | _LockGate) -> None:
         """Take a waiter's gate off the list (unless a waker took it meanwhile)."""
+        waiters = self._waiters
+        if gate not in waiters:  # the usual case after a wake-up: no exception raised
+            return
         try:  # noqa: SIM105 (contextlib.suppress costs two Python calls per SIP)
-            self._waiters.remove(gate)
-        except ValueError:
+            waiters.remove(gate)
+        except ValueError:  # taken by the waker meanwhile
             pass
 
     def _raise_if_lost(self) -> None:
@@ -1044,37 +1086,44 @@ class ArcosClient:
         resumes its old set-points on any packet.
         """
         t = self._t
+        read = t.read
+        mono = time.monotonic
         cap = self._wait_cap_s
-        prev = time.monotonic()
+        pause_late = self._pause_late_s
+        buf = self._deframer._buf  # its length is Deframer.pending (a property call)
+        prev = mono()
         napped = False
         try:
-            while not self._stop.is_set():
+            while not self._stopping:
                 wait = self._next_wait(prev, cap)
                 if self._notify:
                     self._wake_waiters()
                 try:
-                    chunk = t.read(4096, wait)
+                    chunk = read(4096, wait)
                 except TransportError as exc:
-                    if not self._stop.is_set():
+                    if not self._stopping:
                         self._declare_lost(f"I/O error: {exc}")
                     return
-                now = time.monotonic()
-                late = now - prev - wait > self._pause_late_s
+                now = mono()
+                late = now - prev - wait > pause_late
                 prev = now
                 if late and self._stop_after_pause(now):
                     return
                 if chunk:
                     self._last_rx_mono = now
                     self._on_bytes(chunk, now)
-                    napped = self._nap_for_rest_of_packet(len(chunk), napped)
+                    if buf or self._trickle:  # (the nap only looks at a partial packet)
+                        napped = self._nap_for_rest_of_packet(len(chunk), napped)
+                    else:
+                        napped = False
                 else:
                     napped = False
-                    if self._deframer.pending and now - self._last_rx_mono > 0.1:
+                    if buf and now - self._last_rx_mono > 0.1:
                         # ARIA abandons a packet after 100 ms without bytes
                         self._on_packets(self._deframer.flush(), now)
                         self._report_skipped(now)
                 self._reads_done = getattr(t, "read_calls", None)  # every byte read is handled
-                if not self._opened or self._stop.is_set():
+                if not self._opened or self._stopping:
                     continue
                 if now - self._last_sip_mono > self.link_timeout_s:
                     self._declare_lost(f"no SIP for {self.link_timeout_s:.3g} s")
@@ -1094,14 +1143,22 @@ class ArcosClient:
 
     def _next_wait(self, now: float, cap: float) -> float:
         """Seconds until the reader's next deadline (``cap`` at most, 0 if one is due)."""
+        # (min() written out as comparisons: the same values, fewer calls per SIP)
         due = now + cap
-        if self._deframer.pending:
-            due = min(due, self._last_rx_mono + 0.1 + 1e-3)
-        if self._opened and not self._stop.is_set():
-            due = min(due, self._last_sip_mono + self.link_timeout_s + 1e-3)
+        if self._deframer._buf:  # Deframer.pending
+            d = self._last_rx_mono + 0.1 + 1e-3
+            if d < due:
+                due = d
+        if self._opened and not self._stopping:
+            d = self._last_sip_mono + self.link_timeout_s + 1e-3
+            if d < due:
+                due = d
             if not self._closed and not self.lockstep:
-                due = min(due, self._last_tx_mono + self.keepalive_s)
-        return max(0.0, due - now)
+                d = self._last_tx_mono + self.keepalive_s
+                if d < due:
+                    due = d
+        d = due - now
+        return d if d > 0.0 else 0.0
 
     def _stop_after_pause(self, now: float) -> bool:
         """The reader woke far later than planned: the process was paused.
@@ -1110,7 +1167,7 @@ class ArcosClient:
         the robot holds are stale: VEL 0 / RVEL 0 go out now, before any data is handed on
         and before any keep-alive. Returns True when the reader must end (write failed).
         """
-        if not self._opened or self._closed or self._stop.is_set() or self.lockstep:
+        if not self._opened or self._closed or self._stopping or self.lockstep:
             return False  # (lockstep: the emulator waits for us; a starved reader looks paused)
         if now - self._last_tx_mono < self.keepalive_s:
             return False
@@ -1179,6 +1236,12 @@ class ArcosClient:
         if not self._opened:  # the bytes before OPEN: keep the last few (see _refusal)
             self._pre_open_tail = (self._pre_open_tail + chunk)[-256:]
         d = self._deframer
+        if not self._rx_pending and d.whole(chunk):
+            # The usual case: the chunk is exactly one good packet (a SIP in one read), as
+            # feed() would return it, without its list
+            raw = chunk if chunk.__class__ is bytes else bytes(chunk)
+            self._on_packet(raw, self._clock(), now)
+            return
         bad = d.bad_checksums
         if not self._rx_pending:
             packets = d.feed(chunk)
@@ -1192,12 +1255,7 @@ class ArcosClient:
             packets = d.feed(chunk)
         self._on_packets(packets, now)
         self._report_skipped(now)
-        if (
-            d.bad_checksums != bad
-            and self._opened
-            and not self._stop.is_set()
-            and not (self._closed)
-        ):
+        if d.bad_checksums != bad and self._opened and not self._stopping and not (self._closed):
             # Most likely a SIP lost to line noise. ARIA runs its cycle anyway when the SIP
             # does not come; a PULSE is the least we can send (it only feeds the watchdog),
             # and it ends the cycle of a lockstep emulator, which waits for the client.
@@ -1233,13 +1291,13 @@ class ArcosClient:
     def _on_packet(self, raw: bytes, t: float, now: float) -> None:
         self._stats.rx_packets += 1
         self._ring.append(("rx", t, raw))
-        if log.isEnabledFor(logging.DEBUG):
+        if log.isEnabledFor(_DEBUG):
             log.debug("rx %s", raw.hex(" "))
         ptype = raw[3]
         decoded: object | None = None
         hsq = self._hs_queue
         try:
-            if ptype in (_T_SIP_STOPPED, _T_SIP_MOVING) and self._opened:
+            if (ptype == _T_SIP_MOVING or ptype == _T_SIP_STOPPED) and self._opened:  # noqa: SIM109
                 decoded = decode_sip(raw, verified=True)  # the deframer checked it
             elif ptype == _T_CONFIG:
                 decoded = decode_config(raw)
@@ -1252,6 +1310,18 @@ class ArcosClient:
         taps = self._taps
         if taps:
             self._call_taps(taps, "rx", t, raw, decoded)
+        if decoded.__class__ is MotorSIP:
+            # a SIP of the open session (the one packet per cycle): no handshake queue,
+            # not a CONFIG, not a reset; the same steps as below, fewer tests
+            for fn in self._listeners.get(ptype, ()):
+                try:
+                    fn(t, raw, decoded)
+                except Exception:
+                    self._stats.callback_errors += 1
+                    if self._stats.callback_errors <= 3:
+                        log.exception("listener %r raised (I/O continues)", fn)
+            self._publish_sip(raw, decoded, t, now)  # type: ignore[arg-type]
+            return
         if hsq is not None and not self._opened:
             hsq.put(raw)
         if isinstance(decoded, ConfigPacket):
@@ -1285,12 +1355,17 @@ class ArcosClient:
     def _publish_sip(self, raw: bytes, sip: MotorSIP, t: float, now: float) -> None:
         st = self._stats
         st.sips += 1
-        st.sips_lost = self._lost.update(t, self._sip_cycle_s())
+        cached = self._cycle_for  # _sip_cycle_s()'s cache looked at here (once per SIP)
+        if cached is not None and cached[0] is self.config:
+            cycle = cached[1]
+        else:
+            cycle = self._sip_cycle_s()
+        st.sips_lost = self._lost.update(t, cycle)
         self._last_sip_mono = now
         if not self._sonar_on and sip.flags & _SONAR_FLAGS:
             self._sonar_on = True
-        self._seq += 1
-        event = SipEvent(self._seq, t, now, raw, sip)
+        seq = self._seq = self._seq + 1
+        event = _new_event(seq, t, now, raw, sip)
         hook = self._sip_hook
         if hook is not None:
             try:
@@ -1348,6 +1423,7 @@ class ArcosClient:
         finally:
             if not locked:
                 self._write_lock.release()
+        self._stopping = True
         self._stop.set()
         self._config_event.set()
         self._wake_waiters()
@@ -1377,6 +1453,7 @@ class ArcosClient:
                 # only reached when not interrupted: a Ctrl-C above lets a second close()
                 # send the stop and CLOSE again
                 self._close_sent = True
+            self._stopping = True
             self._stop.set()
             if self._wake is not None:
                 self._wake()  # the reader may be waiting for its next deadline

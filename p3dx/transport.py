@@ -292,7 +292,8 @@ class SerialTransport:
 
     def write(self, data: bytes) -> None:
         """Write all of ``data``. Raises TransportError on failure or write timeout."""
-        self._check_open()
+        if self._closed:  # _check_open() inlined (a call per command)
+            raise TransportError(f"{self._url}: port is closed")
         fd = self._fd
         try:
             if fd is None:
@@ -300,7 +301,13 @@ class SerialTransport:
                 if n is not None and n != len(data):
                     raise TransportError(f"{self._url}: short write ({n} of {len(data)} bytes)")
                 return
-            view = memoryview(data)
+            try:  # the usual case first: all of it in one write (no view, no loop)
+                n = os.write(fd, data)
+            except BlockingIOError:
+                n = 0
+            if n == len(data):
+                return
+            view = memoryview(data)[n:]
             deadline: float | None = None
             while view:
                 try:

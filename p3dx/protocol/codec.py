@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import bisect
 import heapq
+import struct
 from collections import deque
 from dataclasses import dataclass
 from itertools import accumulate
@@ -35,6 +36,10 @@ _SETO = int(Command.SETO)
 Buffer = bytes | bytearray | memoryview
 """Any bytes-like object the codec accepts as input."""
 
+#: ``_WORDS[k]`` unpacks k big-endian 16-bit words: the checksum's sum in one C call (the
+#: same value as summing even and odd bytes apart: word = (hi << 8) + lo)
+_WORDS = tuple(struct.Struct(f">{k}H") for k in range(MAX_BODY // 2 + 1))
+
 
 def checksum(body: Buffer) -> int:
     """ARCOS checksum of ``body`` (the command/type byte through the last payload byte).
@@ -43,8 +48,11 @@ def checksum(body: Buffer) -> int:
     byte. Returns 0..65535; it goes on the wire high byte first.
     """
     n = len(body)
-    even = n & ~1
-    total = ((sum(body[0:even:2]) << 8) + sum(body[1:even:2])) & 0xFFFF
+    if n <= MAX_BODY:  # (one struct call; see _WORDS)
+        total = sum(_WORDS[n >> 1].unpack_from(body)) & 0xFFFF
+    else:
+        even = n & ~1
+        total = ((sum(body[0:even:2]) << 8) + sum(body[1:even:2])) & 0xFFFF
     if n & 1:
         total ^= body[n - 1]
     return total
@@ -194,6 +202,21 @@ def decode_command(packet: Buffer) -> DecodedCommand:
         FrameError: bad header, count or length.
         ChecksumError: bad checksum.
     """
+    if (
+        len(packet) == 9
+        and packet[0] == HEADER1
+        and packet[1] == 0xFB
+        and packet[2] == 6
+        and (packet[4] == _INT or packet[4] == _NINT)
+        and (((packet[3] + packet[5]) << 8) + packet[4] + packet[6]) & 0xFFFF
+        == (packet[7] << 8) | packet[8]
+    ):
+        # An int argument (VEL, RVEL: every cycle's commands, decoded for the TX taps):
+        # unframe()'s checks and checksum for this one shape (words (cmd, sign) + (lo, hi))
+        mag = packet[5] | (packet[6] << 8)
+        return DecodedCommand(
+            packet[3], packet[4], mag if packet[4] == _INT else -mag, None, bytes(packet[4:7])
+        )
     cmd, payload = unframe(packet)
     n = len(payload)
     if n == 0:
@@ -244,12 +267,10 @@ def vel2_split(value: int) -> tuple[int, int]:
 
 def _checksum_ok(buf: bytearray, start: int, end: int) -> bool:
     """True if the framed packet ``buf[start:end]`` carries the right checksum."""
-    body = buf[start + 3 : end - 2]
-    blen = len(body)
-    even = blen & ~1
-    cs = ((sum(body[0:even:2]) << 8) + sum(body[1:even:2])) & 0xFFFF
+    blen = end - start - 5  # (one struct call on the buffer, no slice: see _WORDS)
+    cs = sum(_WORDS[blen >> 1].unpack_from(buf, start + 3)) & 0xFFFF
     if blen & 1:
-        cs ^= body[blen - 1]
+        cs ^= buf[end - 3]
     return cs == (buf[end - 2] << 8) | buf[end - 1]
 
 
@@ -340,6 +361,34 @@ class Deframer:
     def pending(self) -> int:
         """Bytes held back waiting for the rest of a packet (always < 252)."""
         return len(self._buf)
+
+    def whole(self, chunk: bytes) -> bool:
+        """Take ``chunk`` if it is exactly one good packet and nothing is pending (the
+        usual read: one SIP); returns False, changing nothing, otherwise (then
+        :meth:`feed` it). The same bookkeeping as :meth:`feed` would do for it, in one
+        call per SIP instead of feed's list and loop."""
+        n = len(chunk)
+        if (
+            n >= 6
+            and not self._buf
+            and chunk[0] == HEADER1
+            and chunk[1] == 0xFB
+            and chunk[2] + 3 == n
+            and not self._la_hits
+            and not self._la_wait
+        ):
+            if chunk[2] > MAX_COUNT:  # (n >= 6 already means a count >= MIN_COUNT)
+                return False
+            blen = n - 5  # _checksum_ok(chunk, 0, n) inlined
+            cs = sum(_WORDS[blen >> 1].unpack_from(chunk, 3)) & 0xFFFF
+            if blen & 1:
+                cs ^= chunk[n - 3]
+            if cs == (chunk[n - 2] << 8) | chunk[n - 1]:
+                self.checks += 1
+                self.packets += 1
+                self._base += n
+                return True
+        return False
 
     def feed(self, chunk: Buffer) -> list[bytes]:
         """Add ``chunk`` and return the complete, checksum-verified packets now available."""

@@ -250,21 +250,33 @@ _SIP_SETTERS: tuple[Callable[[MotorSIP, object], None], ...] = tuple(
 )
 
 
-def _sip_twin() -> type | None:
+def _mutable_twin(cls: type) -> type | None:
+    """A mutable slots dataclass with ``cls``'s fields in the same order (same defaults),
+    whose instances may become ``cls`` instances by ``__class__`` assignment; or None.
+
+    A frozen dataclass's ``__init__`` sets each field with an ``object.__setattr__`` call;
+    the twin's stores them directly (also used for :class:`p3dx.client.SipEvent`)."""
     fields = [
-        (f.name, f.type, dataclasses.field(default=f.default)) for f in dataclasses.fields(MotorSIP)
+        (f.name, f.type, dataclasses.field(default=f.default))
+        if f.default is not dataclasses.MISSING
+        else (f.name, f.type)
+        for f in dataclasses.fields(cls)
     ]
     twin = dataclasses.make_dataclass(
-        "_MotorSIPBuilder", fields, slots=True, eq=False, repr=False, match_args=False
+        f"_{cls.__name__}Builder", fields, slots=True, eq=False, repr=False, match_args=False
     )
     try:
         probe: object = object.__new__(twin)
-        probe.__class__ = MotorSIP
+        probe.__class__ = cls
     except TypeError:
         return None
-    if twin.__slots__ != MotorSIP.__slots__:  # type: ignore[attr-defined]
+    if twin.__slots__ != cls.__slots__:  # type: ignore[attr-defined]
         return None
     return twin
+
+
+def _sip_twin() -> type | None:
+    return _mutable_twin(MotorSIP)
 
 
 _SIP_TWIN = _sip_twin()
@@ -297,33 +309,46 @@ def _units_for(rem: int) -> int:
 _UNITS_FOR_REM = tuple(_units_for(rem) for rem in range(_TAIL_ENDS[-1] + 1))
 
 
+_HEAD_SIZE = _SIP_HEAD.size
+_N_REM = len(_UNITS_FOR_REM)
+
+
 def _decode_sip(ptype: int, payload: bytes) -> MotorSIP:
+    return _decode_sip_at(ptype, payload, 0, len(payload))
+
+
+def _decode_sip_at(ptype: int, buf: Buffer, start: int, n: int) -> MotorSIP:
+    """Decode the SIP payload ``buf[start:start + n]`` (unpacked in place, not copied)."""
     if ptype != _SIP_STOPPED and ptype != _SIP_MOVING:
         raise FrameError(f"packet type 0x{ptype:02X} is not a standard SIP (0x32/0x33)")
-    n = len(payload)
-    head_size = _SIP_HEAD.size
+    head_size = _HEAD_SIZE
     if n < head_size:
         raise FrameError(f"SIP payload is {n} bytes; fields 1-11 need {head_size}")
-    head = _SIP_HEAD.unpack_from(payload)
+    head = _SIP_HEAD.unpack_from(buf, start)
     k = head[10]
     off = head_size + 3 * k
     if off > n:
         raise FrameError(f"SIP says {k} sonar readings but only {n - head_size} bytes follow")
     if k:
-        flat = _SONAR_STRUCTS[k].unpack_from(payload, head_size)
+        flat = _SONAR_STRUCTS[k].unpack_from(buf, start + head_size)
         sonar = tuple(zip(flat[0::2], flat[1::2], strict=True))
     else:
         sonar = ()
     rem = n - off
     if rem:
-        units = _UNITS_FOR_REM[rem] if rem < len(_UNITS_FOR_REM) else _N_UNITS
+        units = _UNITS_FOR_REM[rem] if rem < _N_REM else _N_UNITS
         if units < 0:
             units = ~units
             name = _SIP_OPT_FIELDS[_TAIL_NFIELDS[units]][0]
             raise FrameError(f"SIP ends inside optional field {name} ({rem} trailing bytes)")
-        tail = _TAIL_STRUCTS[units].unpack_from(payload, off) + _NONES[_TAIL_NFIELDS[units] :]
+        tail = _TAIL_STRUCTS[units].unpack_from(buf, start + off) + _NONES[_TAIL_NFIELDS[units] :]
     else:
         tail = _NONES
+    twin = _SIP_TWIN
+    if twin is not None:  # _trusted_sip() inlined (once per SIP)
+        sip = twin(*head[:10], sonar, ptype == _SIP_MOVING, *tail)
+        sip.__class__ = MotorSIP
+        return sip  # type: ignore[no-any-return]
     return _trusted_sip((*head[:10], sonar, ptype == _SIP_MOVING, *tail))
 
 
@@ -345,8 +370,8 @@ def decode_sip(packet: Buffer, *, verified: bool = False) -> MotorSIP:
             (ARIA would read that field as 0 and mark the packet invalid).
         ChecksumError: bad checksum (not checked with ``verified``).
     """
-    if verified:
-        return _decode_sip(packet[3], bytes(packet[4:-2]))
+    if verified:  # unpacked from the packet itself (no payload copy)
+        return _decode_sip_at(packet[3], packet, 4, max(0, len(packet) - 6))
     ptype, payload = unframe(packet)
     return _decode_sip(ptype, payload)
 
