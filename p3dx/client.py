@@ -1091,6 +1091,7 @@ class ArcosClient:
         cap = self._wait_cap_s
         pause_late = self._pause_late_s
         buf = self._deframer._buf  # its length is Deframer.pending (a property call)
+        whole = self._deframer.whole
         prev = mono()
         napped = False
         try:
@@ -1111,7 +1112,12 @@ class ArcosClient:
                     return
                 if chunk:
                     self._last_rx_mono = now
-                    self._on_bytes(chunk, now)
+                    if self._opened and not self._rx_pending and whole(chunk):
+                        # _on_bytes()'s usual case, without its call: one whole packet
+                        raw = chunk if chunk.__class__ is bytes else bytes(chunk)
+                        self._on_packet(raw, self._clock(), now)
+                    else:
+                        self._on_bytes(chunk, now)
                     if buf or self._trickle:  # (the nap only looks at a partial packet)
                         napped = self._nap_for_rest_of_packet(len(chunk), napped)
                     else:

@@ -295,26 +295,28 @@ class CaptureWriter:
             parts: list[str] = []
             size = self._size  # with the parts so far
             origin = t0 or 0.0
+            # the size limit less its reserve, worked out once per batch, not per line
+            mb = self._max_bytes
+            limit = None if mb is None else mb - min(16 * 1024, mb // 4)
+            line_of = self._line
             for t_s, direction, raw, packet in batch:
-                line = self._line(t_s - origin, direction, raw, packet)
+                line = line_of(t_s - origin, direction, raw, packet)
                 if line is None:
                     continue
                 if self._over:
                     self._tail.append(line)
                     self.records_unwritten += 1
                     continue
-                if self._max_bytes is not None:
-                    reserve = min(16 * 1024, self._max_bytes // 4)
-                    if size + len(line) > self._max_bytes - reserve:
-                        self._over = True
-                        log.warning(
-                            "capture reached its size limit of %d bytes: only the last "
-                            "records are kept from here on",
-                            self._max_bytes,
-                        )
-                        self._tail.append(line)
-                        self.records_unwritten += 1
-                        continue
+                if limit is not None and size + len(line) > limit:
+                    self._over = True
+                    log.warning(
+                        "capture reached its size limit of %d bytes: only the last "
+                        "records are kept from here on",
+                        self._max_bytes,
+                    )
+                    self._tail.append(line)
+                    self.records_unwritten += 1
+                    continue
                 parts.append(line)
                 size += len(line)
             if parts:

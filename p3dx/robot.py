@@ -109,6 +109,9 @@ PLAUSIBLE_MARGIN = 1.25
 #: Pose change allowed on top of speed x time between SIPs (quantisation, jitter).
 PLAUSIBLE_POS_SLACK_M = 0.02
 PLAUSIBLE_TURN_SLACK_RAD = math.radians(2.0)
+_TAU = math.tau
+_PI = math.pi
+_MINUS_PI = -math.pi
 #: Default completion tolerances of the primitives (ARIA's are 40 mm and 3 degrees).
 DEFAULT_TOL_M = 0.02
 DEFAULT_TOL_RAD = math.radians(2.0)
@@ -808,6 +811,11 @@ class Robot:
         limit = self._cmd_timeout_s
         if limit is None:
             return
+        # Not due yet, by a look without the lock (every SIP while a command is in force):
+        # a command given meanwhile only makes _cmd_t_s newer and the age smaller, so the
+        # locked look below would not be due either; when this one is, that one decides.
+        if t_s - self._cmd_t_s < limit - 1e-6:
+            return
         with self._cmd_lock:
             age = t_s - self._cmd_t_s
             if not self._cmd_armed or age < limit - 1e-6:
@@ -934,6 +942,13 @@ class Robot:
         compass = sip.compass_raw
         analog = sip.analog
         latvel = sip.latvel_mm_s
+        # wrap_angle() inlined for the two angles (its very operations: two calls per SIP)
+        theta = math.remainder(th, _TAU)
+        if theta == _MINUS_PI:
+            theta = _PI
+        control = math.remainder((sip.control_raw - thpos) * acf, _TAU)
+        if control == _MINUS_PI:
+            control = _PI
         env = self._envelope
         if env is None or env.config is not self._client.config:
             env = self._envelope = self._make_envelope()
@@ -953,7 +968,7 @@ class Robot:
             ev.t_s,  # t_s
             x,  # x_m
             y,  # y_m
-            wrap_angle(th),  # theta_rad
+            theta,  # theta_rad
             (lv + rv) / 2.0 * vc / 1000.0,  # v_m_s
             omega,  # omega_rad_s
             lv * vc / 1000.0,  # left_m_s
@@ -974,7 +989,7 @@ class Robot:
             sonar_new,  # sonar_new
             (sb & FRONT_BUMPERS_MASK) >> 9,  # front_bumpers
             (sb & REAR_BUMPERS_MASK) >> 1,  # rear_bumpers
-            wrap_angle((sip.control_raw - thpos) * acf),  # control_rad
+            control,  # control_rad
             None if compass in (0, 255) else math.radians(2.0 * compass),  # compass_rad
             batt12 / 10.0,  # battery_12v_v
             sip.grip_state,  # grip_state

@@ -17,6 +17,7 @@ from hypothesis import strategies as hs
 from p3dx.client import LostSips, SipEvent, _new_event
 from p3dx.errors import ProtocolError
 from p3dx.protocol import Deframer, MotorSIP, decode_command, decode_sip, encode_sip
+from p3dx.protocol import sip as _sip
 from p3dx.protocol.codec import _checksum_ok, checksum, encode_packet, unframe
 
 
@@ -238,3 +239,17 @@ def test_sip_event_twin_is_a_frozen_sip_event() -> None:
     assert type(ev) is SipEvent and ev == ref and hash(ev) == hash(ref) and ev.extra is None
     with pytest.raises(dataclasses.FrozenInstanceError):
         ev.seq = 4  # type: ignore[misc]
+
+
+@given(_sips())
+def test_sip_layout_cache_decodes_as_the_checked_path(sip: MotorSIP) -> None:
+    """The cached layout (one struct per payload length and sonar count) gives what the
+    checked decode gives, and is used from the second SIP of a layout on."""
+    pkt = encode_sip(sip)
+    n = len(pkt) - 6
+    _sip._LAYOUTS.pop((n << 8) | pkt[4 + 18], None)
+    ref = _sip._decode_sip_layout(pkt[3], pkt, 4, n)  # the reference; notes the layout
+    assert (n << 8) | pkt[4 + 18] in _sip._LAYOUTS
+    got = _sip._decode_sip_at(pkt[3], pkt, 4, n)
+    assert got == ref == sip and type(got) is MotorSIP
+    assert dataclasses.astuple(got) == dataclasses.astuple(sip)

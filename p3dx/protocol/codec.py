@@ -362,7 +362,7 @@ class Deframer:
         """Bytes held back waiting for the rest of a packet (always < 252)."""
         return len(self._buf)
 
-    def whole(self, chunk: bytes) -> bool:
+    def whole(self, chunk: bytes | bytearray) -> bool:
         """Take ``chunk`` if it is exactly one good packet and nothing is pending (the
         usual read: one SIP); returns False, changing nothing, otherwise (then
         :meth:`feed` it). The same bookkeeping as :meth:`feed` would do for it, in one
@@ -371,8 +371,7 @@ class Deframer:
         if (
             n >= 6
             and not self._buf
-            and chunk[0] == HEADER1
-            and chunk[1] == 0xFB
+            and chunk.startswith(HEADER)
             and chunk[2] + 3 == n
             and not self._la_hits
             and not self._la_wait

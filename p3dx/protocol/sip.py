@@ -311,6 +311,11 @@ _UNITS_FOR_REM = tuple(_units_for(rem) for rem in range(_TAIL_ENDS[-1] + 1))
 
 _HEAD_SIZE = _SIP_HEAD.size
 _N_REM = len(_UNITS_FOR_REM)
+#: Layouts of the SIPs decoded so far, by ``payload length << 8 | sonar count``: one
+#: struct for the whole payload, the end of its sonar values, the absent fields' Nones.
+#: A robot sends one or two layouts, so a SIP is one dict look-up and one unpack.
+_LAYOUTS: dict[int, tuple[struct.Struct, int, tuple[None, ...]]] = {}
+_MAX_LAYOUTS = 64
 
 
 def _decode_sip(ptype: int, payload: bytes) -> MotorSIP:
@@ -319,6 +324,22 @@ def _decode_sip(ptype: int, payload: bytes) -> MotorSIP:
 
 def _decode_sip_at(ptype: int, buf: Buffer, start: int, n: int) -> MotorSIP:
     """Decode the SIP payload ``buf[start:start + n]`` (unpacked in place, not copied)."""
+    if n >= _HEAD_SIZE and (ptype == _SIP_MOVING or ptype == _SIP_STOPPED):  # noqa: SIM109
+        layout = _LAYOUTS.get((n << 8) | buf[start + _HEAD_SIZE - 1])
+        if layout is not None:  # a layout seen before: what _decode_sip_layout() gives
+            whole, end, nones = layout
+            v = whole.unpack_from(buf, start)
+            sip = _SIP_TWIN(  # type: ignore[misc]
+                *v[:10], tuple(zip(v[11:end:2], v[12:end:2], strict=True)),
+                ptype == _SIP_MOVING, *v[end:], *nones,
+            )  # fmt: skip
+            sip.__class__ = MotorSIP
+            return sip  # type: ignore[no-any-return]
+    return _decode_sip_layout(ptype, buf, start, n)
+
+
+def _decode_sip_layout(ptype: int, buf: Buffer, start: int, n: int) -> MotorSIP:
+    """The reference decode (every check), which notes each good layout in _LAYOUTS."""
     if ptype != _SIP_STOPPED and ptype != _SIP_MOVING:
         raise FrameError(f"packet type 0x{ptype:02X} is not a standard SIP (0x32/0x33)")
     head_size = _HEAD_SIZE
@@ -343,12 +364,13 @@ def _decode_sip_at(ptype: int, buf: Buffer, start: int, n: int) -> MotorSIP:
             raise FrameError(f"SIP ends inside optional field {name} ({rem} trailing bytes)")
         tail = _TAIL_STRUCTS[units].unpack_from(buf, start + off) + _NONES[_TAIL_NFIELDS[units] :]
     else:
+        units = 0
         tail = _NONES
-    twin = _SIP_TWIN
-    if twin is not None:  # _trusted_sip() inlined (once per SIP)
-        sip = twin(*head[:10], sonar, ptype == _SIP_MOVING, *tail)
-        sip.__class__ = MotorSIP
-        return sip  # type: ignore[no-any-return]
+    if _SIP_TWIN is not None and len(_LAYOUTS) < _MAX_LAYOUTS:
+        fmt = _SIP_HEAD.format + "BH" * k + "".join(_UNIT_FORMATS[:units])
+        _LAYOUTS[(n << 8) | k] = (
+            struct.Struct(fmt), 11 + 2 * k, _NONES[_TAIL_NFIELDS[units] :],
+        )  # fmt: skip
     return _trusted_sip((*head[:10], sonar, ptype == _SIP_MOVING, *tail))
 
 
