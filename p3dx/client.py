@@ -76,7 +76,7 @@ from p3dx.protocol import (
     decode_sip,
     encode_command,
 )
-from p3dx.protocol.sip import _mutable_twin
+from p3dx.protocol.codec import _mutable_twin
 from p3dx.transport import Transport
 
 log = logging.getLogger(__name__)

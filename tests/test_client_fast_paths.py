@@ -16,7 +16,14 @@ from hypothesis import strategies as hs
 
 from p3dx.client import LostSips, SipEvent, _new_event
 from p3dx.errors import ProtocolError
-from p3dx.protocol import Deframer, MotorSIP, decode_command, decode_sip, encode_sip
+from p3dx.protocol import (
+    DecodedCommand,
+    Deframer,
+    MotorSIP,
+    decode_command,
+    decode_sip,
+    encode_sip,
+)
 from p3dx.protocol import sip as _sip
 from p3dx.protocol.codec import _checksum_ok, checksum, encode_packet, unframe
 
@@ -117,6 +124,9 @@ def test_decode_command_9_bytes_as_unframe(cmd: int, kind: int, lo: int, hi: int
         return
     got = decode_command(pkt)
     assert dataclasses.astuple(got) == ref
+    assert type(got) is DecodedCommand and hash(got) == hash(DecodedCommand(*ref))  # type: ignore[arg-type]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        got.value = 0  # type: ignore[misc]
     assert got == decode_command(bytearray(pkt))
 
 

@@ -10,6 +10,7 @@ wrong Python type).
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import heapq
 import struct
 from collections import deque
@@ -190,6 +191,45 @@ class DecodedCommand:
         return x, y, th
 
 
+def _mutable_twin(cls: type) -> type | None:
+    """A mutable slots dataclass with ``cls``'s fields in the same order (same defaults),
+    whose instances may become ``cls`` instances by ``__class__`` assignment; or None.
+
+    A frozen dataclass's ``__init__`` sets each field with an ``object.__setattr__`` call;
+    the twin's stores them directly (for MotorSIP, DecodedCommand and
+    :class:`p3dx.client.SipEvent`, one per packet)."""
+    fields = [
+        (f.name, f.type, dataclasses.field(default=f.default))
+        if f.default is not dataclasses.MISSING
+        else (f.name, f.type)
+        for f in dataclasses.fields(cls)
+    ]
+    twin = dataclasses.make_dataclass(
+        f"_{cls.__name__}Builder", fields, slots=True, eq=False, repr=False, match_args=False
+    )
+    try:
+        probe: object = object.__new__(twin)
+        probe.__class__ = cls
+    except TypeError:
+        return None
+    if twin.__slots__ != cls.__slots__:  # type: ignore[attr-defined]
+        return None
+    return twin
+
+
+_COMMAND_TWIN = _mutable_twin(DecodedCommand)
+
+
+def _int_command(cmd: int, kind: int, value: int, payload: bytes) -> DecodedCommand:
+    """DecodedCommand(cmd, kind, value, None, payload), by its twin (see _mutable_twin)."""
+    twin = _COMMAND_TWIN
+    if twin is None:
+        return DecodedCommand(cmd, kind, value, None, payload)
+    dc = twin(cmd, kind, value, None, payload)
+    dc.__class__ = DecodedCommand
+    return dc  # type: ignore[no-any-return]
+
+
 def decode_command(packet: Buffer) -> DecodedCommand:
     """Decode a client command packet, accepting every argument form ARIA, p2os and soar send.
 
@@ -214,8 +254,8 @@ def decode_command(packet: Buffer) -> DecodedCommand:
         # An int argument (VEL, RVEL: every cycle's commands, decoded for the TX taps):
         # unframe()'s checks and checksum for this one shape (words (cmd, sign) + (lo, hi))
         mag = packet[5] | (packet[6] << 8)
-        return DecodedCommand(
-            packet[3], packet[4], mag if packet[4] == _INT else -mag, None, bytes(packet[4:7])
+        return _int_command(
+            packet[3], packet[4], mag if packet[4] == _INT else -mag, bytes(packet[4:7])
         )
     cmd, payload = unframe(packet)
     n = len(payload)

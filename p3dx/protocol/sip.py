@@ -14,7 +14,6 @@ Every dataclass validates its ranges on construction and raises
 
 from __future__ import annotations
 
-import dataclasses
 import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -22,7 +21,7 @@ from types import MappingProxyType
 from typing import Any, TypeAlias
 
 from p3dx.errors import FrameError, ProtocolError
-from p3dx.protocol.codec import Buffer, encode_packet, unframe
+from p3dx.protocol.codec import Buffer, _mutable_twin, encode_packet, unframe
 from p3dx.protocol.constants import (
     FRONT_BUMPERS_MASK,
     REAR_BUMPERS_MASK,
@@ -248,31 +247,6 @@ class MotorSIP:
 _SIP_SETTERS: tuple[Callable[[MotorSIP, object], None], ...] = tuple(
     MotorSIP.__dict__[name].__set__ for name in MotorSIP.__dataclass_fields__
 )
-
-
-def _mutable_twin(cls: type) -> type | None:
-    """A mutable slots dataclass with ``cls``'s fields in the same order (same defaults),
-    whose instances may become ``cls`` instances by ``__class__`` assignment; or None.
-
-    A frozen dataclass's ``__init__`` sets each field with an ``object.__setattr__`` call;
-    the twin's stores them directly (also used for :class:`p3dx.client.SipEvent`)."""
-    fields = [
-        (f.name, f.type, dataclasses.field(default=f.default))
-        if f.default is not dataclasses.MISSING
-        else (f.name, f.type)
-        for f in dataclasses.fields(cls)
-    ]
-    twin = dataclasses.make_dataclass(
-        f"_{cls.__name__}Builder", fields, slots=True, eq=False, repr=False, match_args=False
-    )
-    try:
-        probe: object = object.__new__(twin)
-        probe.__class__ = cls
-    except TypeError:
-        return None
-    if twin.__slots__ != cls.__slots__:  # type: ignore[attr-defined]
-        return None
-    return twin
 
 
 def _sip_twin() -> type | None:
