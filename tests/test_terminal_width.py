@@ -387,6 +387,15 @@ def test_usage_line_keeps_a_config_files_name_line_and_reason() -> None:
     line = usage_line(prefix, "argument --port: socket://robot.lab.example.org:8101: Name or "
                       "service not known")  # fmt: skip
     assert line.startswith(prefix + "--port: socket:") and len(line) <= 80, line
+    # a long hint shrinks to its answer rather than going
+    track = "p3dx track: error: "
+    line = usage_line(track, "argument --odometry: /home/user/lab/robots/odo-lab.toml:2: "
+                      "unknown key 'wheel_scal' (did you mean wheel_scale?)")  # fmt: skip
+    assert line == track + ".../odo-lab.toml:2: unknown key 'wheel_scal' (wheel_scale?)", line
+    # a TOML file's error with no line keeps the file's name too
+    line = usage_line(prefix, "argument --dynamics: /tmp/pytest-of-someone/pytest-12/x/"
+                      "mybot.toml: no [dynamics] table (a dynamics file needs one)")  # fmt: skip
+    assert line == prefix + ".../mybot.toml: no [dynamics] table"  # the remark went
 
 
 def test_usage_line_keeps_advice_that_names_an_option() -> None:

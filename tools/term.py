@@ -563,7 +563,8 @@ def _shorten_place(text: str, width: int) -> str:
     import re
 
     parts = _clauses(text)
-    place = re.compile(r"[^\s:]+\.[A-Za-z]\w{0,5}:\d+")  # bot.toml:3, never host:8101
+    # bot.toml:3, data.csv:12 (never host:8101), or a TOML file's own error: bot.toml
+    place = re.compile(r"[^\s:]+\.[A-Za-z]\w{0,5}:\d+|[^\s:]+\.toml")
     places = [i for i, p in enumerate(parts[:-1]) if place.fullmatch(p)]
     if not places:
         return text
@@ -573,6 +574,8 @@ def _shorten_place(text: str, width: int) -> str:
         text = ": ".join(parts)
     if len(text) > width and at:
         text = ": ".join(parts[at:])
+    if len(text) > width:  # a hint shrinks to its answer: "(did you mean x?)" -> "(x?)"
+        text = re.sub(r" \(did you mean ([^()]*)\)$", r" (\1)", text)
     if len(text) > width:  # the file and line stay whole: a closing remark goes, then the end
         text = re.sub(r" \([^()]*\)$", "", text)
     if len(text) > width:

@@ -63,9 +63,9 @@ def _read(path: Path, what: str) -> str:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
             kind = "a directory" if stat.S_ISDIR(info.st_mode) else "not a regular file"
-            raise ConfigError(f"{what} file {path}: {kind}")
+            raise ConfigError(f"{path}: {kind}, not a {what} file")
         if info.st_size > MAX_BYTES:
-            raise ConfigError(f"{what} file {path}: too large ({info.st_size} bytes)")
+            raise ConfigError(f"{path}: too large for a {what} file ({info.st_size} bytes)")
         with os.fdopen(fd, "rb", closefd=False) as fh:
             data = fh.read(MAX_BYTES + 1)
     except OSError as exc:
@@ -76,7 +76,7 @@ def _read(path: Path, what: str) -> str:
         return data.decode("utf-8").removeprefix("\ufeff")
     except UnicodeDecodeError as exc:
         raise ConfigError(
-            f"{what} file {path}: not valid TOML (not UTF-8: byte 0x{data[exc.start]:02x} "
+            f"{path}: not valid TOML (not UTF-8: byte 0x{data[exc.start]:02x} "
             f"at offset {exc.start})"
         ) from None
 
@@ -110,10 +110,10 @@ class PresetFile:
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(syntax_error(str(path), text, exc, f"{what} file")) from exc
         except RecursionError:  # tomllib recurses per nested bracket
-            raise ConfigError(f"{what} file {path}: not valid TOML (nested too deeply)") from None
+            raise ConfigError(f"{path}: not valid TOML (nested too deeply)") from None
         table = data.get(what)
         if not isinstance(table, dict):
-            raise ConfigError(f"{what} file {path}: no [{what}] table")
+            raise ConfigError(f"{path}: no [{what}] table (a {what} file needs one)")
         return cls(path, what, text, table)
 
     def where(self, key: str | None = None) -> str:
