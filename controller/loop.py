@@ -469,6 +469,12 @@ class LostSlots:
         if slot is None:
             self._slot = t_s
             return self.lost
+        if not self._pending and 0.8 * cycle_s < t_s - slot < 1.2 * cycle_s:
+            # The usual SIP, one cycle after the last slot: below, k == 1 and the SIP is
+            # within a quarter cycle of the next slot, so nothing is lost and the SIP is
+            # the slot (the margins of 0.05 cycle are far above float rounding)
+            self._slot = t_s
+            return self.lost
         quarter = 0.25 * cycle_s
         k = math.floor((t_s - slot) / cycle_s + 0.25)
         if k >= 1:

@@ -73,6 +73,7 @@ from p3dx.protocol import (
     MotorSIP,
     encode_command,
 )
+from p3dx.protocol.codec import _int_packet
 from p3dx.recording import DEFAULT_MAX_BYTES, CaptureWriter
 from p3dx.transport import open_transport
 
@@ -110,6 +111,8 @@ PLAUSIBLE_MARGIN = 1.25
 PLAUSIBLE_POS_SLACK_M = 0.02
 PLAUSIBLE_TURN_SLACK_RAD = math.radians(2.0)
 _TAU = math.tau
+_C_VEL = int(Command.VEL)
+_C_RVEL = int(Command.RVEL)
 _PI = math.pi
 _MINUS_PI = -math.pi
 #: Default completion tolerances of the primitives (ARIA's are 40 mm and 3 degrees).
@@ -327,12 +330,15 @@ class Odometry:
             dx = (((xpos_raw - prev[0] + half) % mod) - half) * dc / 1000.0
             dy = (((ypos_raw - prev[1] + half) % mod) - half) * dc / 1000.0
             dth = (((thpos_raw - prev[2] + 2048) % 4096) - 2048) * self._acf
-            self.x_m += dx
-            self.y_m += dy
-            self.theta_cont_rad += dth
+            # (the sums kept in locals for the result: the same floats, fewer loads)
+            x = self.x_m = self.x_m + dx
+            y = self.y_m = self.y_m + dy
+            th = self.theta_cont_rad = self.theta_cont_rad + dth
             self.dx_m = dx
             self.dy_m = dy
             self.dth_rad = dth
+            self._prev = (xpos_raw, ypos_raw, thpos_raw)
+            return x, y, th
         self._prev = (xpos_raw, ypos_raw, thpos_raw)
         return self.x_m, self.y_m, self.theta_cont_rad
 
@@ -1329,7 +1335,8 @@ class Robot:
         st = self.state
         if (vel or rvel) and st is not None and (st.estop or not st.motors_enabled):
             self._refuse_motion(st)
-        packets = (encode_command(Command.VEL, vel), encode_command(Command.RVEL, rvel))
+        # (vel and rvel are ints: encode_command's type tests skipped, the same bytes)
+        packets = (_int_packet(_C_VEL, vel), _int_packet(_C_RVEL, rvel))
         with self._cmd_lock:
             self._note_motion(bool(vel or rvel), "set_velocity()")
             self._client.send_raw(*packets)

@@ -14,6 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as hs
 
+from controller.loop import LostSlots
 from p3dx.client import LostSips, SipEvent, _new_event
 from p3dx.errors import ProtocolError
 from p3dx.protocol import (
@@ -22,10 +23,11 @@ from p3dx.protocol import (
     MotorSIP,
     decode_command,
     decode_sip,
+    encode_command,
     encode_sip,
 )
 from p3dx.protocol import sip as _sip
-from p3dx.protocol.codec import _checksum_ok, checksum, encode_packet, unframe
+from p3dx.protocol.codec import _checksum_ok, _int_packet, checksum, encode_packet, unframe
 
 
 def _checksum_ref(body: bytes) -> int:
@@ -263,3 +265,32 @@ def test_sip_layout_cache_decodes_as_the_checked_path(sip: MotorSIP) -> None:
     got = _sip._decode_sip_at(pkt[3], pkt, 4, n)
     assert got == ref == sip and type(got) is MotorSIP
     assert dataclasses.astuple(got) == dataclasses.astuple(sip)
+
+
+@settings(max_examples=200)
+@given(
+    hs.floats(0.0, 1e6),
+    hs.sampled_from([0.1, 0.05, 0.2]),
+    hs.lists(hs.one_of(hs.floats(0.7, 1.3), hs.floats(0.0, 4.0)), min_size=1, max_size=40),
+)
+def test_loop_lost_slots_fast_path_counts_as_the_reference(
+    t0: float, cycle: float, gaps: list[float]
+) -> None:
+    fast, ref = LostSlots(), _LostSipsRef()
+    t = t0
+    assert fast.update(t, cycle) == ref.update(t, cycle)
+    for g in gaps:
+        t += g * cycle
+        assert fast.update(t, cycle) == ref.update(t, cycle)
+        assert fast.unconfirmed == ref._pending
+
+
+@given(hs.integers(0, 255), hs.integers(-70000, 70000))
+def test_int_packet_is_encode_command(cmd: int, arg: int) -> None:
+    try:
+        ref = encode_command(cmd, arg)
+    except ProtocolError as exc:
+        with pytest.raises(ProtocolError, match=str(exc)):
+            _int_packet(cmd, arg)
+        return
+    assert _int_packet(cmd, arg) == ref == encode_packet(bytes((cmd,)) + ref[4:7])

@@ -98,6 +98,23 @@ def unframe(packet: Buffer) -> tuple[int, bytes]:
     return packet[3], bytes(body[1:])
 
 
+def _int_packet(cmd: int, arg: int) -> bytes:
+    """``encode_command(cmd, arg)`` for a command number known to be 0..255 and an int
+    ``arg``: the same bytes and errors without its type tests (``Robot.set_velocity``'s VEL
+    and RVEL, every cycle)."""
+    if arg >= 0:
+        sign, mag = _INT, arg
+    else:
+        sign, mag = _NINT, -arg
+    if mag > 0xFFFF:
+        raise ProtocolError(f"int argument must be within ±65535, got {arg}")
+    # the one packet per cycle (VEL, RVEL): framed and summed inline, as encode_packet
+    # would (body cmd sign lo hi: big-endian words (cmd, sign) + (lo, hi))
+    lo, hi = mag & 0xFF, mag >> 8
+    cs = (((cmd + lo) << 8) + sign + hi) & 0xFFFF
+    return bytes((HEADER1, 0xFB, 6, cmd, sign, lo, hi, cs >> 8, cs & 0xFF))
+
+
 def encode_command(cmd: int, arg: int | Buffer | None = None, *, nul: bool = False) -> bytes:
     """Encode a client command packet.
 
@@ -119,17 +136,7 @@ def encode_command(cmd: int, arg: int | Buffer | None = None, *, nul: bool = Fal
     if arg is None:
         body = bytes((cmd,))
     elif isinstance(arg, int):
-        if arg >= 0:
-            sign, mag = _INT, arg
-        else:
-            sign, mag = _NINT, -arg
-        if mag > 0xFFFF:
-            raise ProtocolError(f"int argument must be within ±65535, got {arg}")
-        # the one packet per cycle (VEL, RVEL): framed and summed inline, as encode_packet
-        # would (body cmd sign lo hi: big-endian words (cmd, sign) + (lo, hi))
-        lo, hi = mag & 0xFF, mag >> 8
-        cs = (((cmd + lo) << 8) + sign + hi) & 0xFFFF
-        return bytes((HEADER1, 0xFB, 6, cmd, sign, lo, hi, cs >> 8, cs & 0xFF))
+        return _int_packet(cmd, arg)
     elif isinstance(arg, bytes | bytearray | memoryview):
         data = bytes(arg)
         if len(data) > MAX_STRING_ARG:
