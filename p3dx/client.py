@@ -1091,7 +1091,7 @@ class ArcosClient:
         cap = self._wait_cap_s
         pause_late = self._pause_late_s
         buf = self._deframer._buf  # its length is Deframer.pending (a property call)
-        whole = self._deframer.whole
+        whole = self._deframer._take_whole
         prev = mono()
         napped = False
         try:
@@ -1242,7 +1242,7 @@ class ArcosClient:
         if not self._opened:  # the bytes before OPEN: keep the last few (see _refusal)
             self._pre_open_tail = (self._pre_open_tail + chunk)[-256:]
         d = self._deframer
-        if not self._rx_pending and d.whole(chunk):
+        if not self._rx_pending and d._take_whole(chunk):
             # The usual case: the chunk is exactly one good packet (a SIP in one read), as
             # feed() would return it, without its list
             raw = chunk if chunk.__class__ is bytes else bytes(chunk)

@@ -69,12 +69,12 @@ def _packets() -> hs.SearchStrategy[bytes]:
 @settings(max_examples=300)
 @given(hs.lists(_packets(), max_size=4))
 def test_whole_takes_what_feed_returns_alone(chunks: list[bytes]) -> None:
-    """whole() takes a chunk iff feed() would return exactly it with nothing pending, and
+    """_take_whole() takes a chunk iff feed() would return exactly it with nothing pending, and
     leaves the same counters; otherwise it changes nothing."""
     a, b = Deframer(), Deframer()
     for chunk in chunks:
         before = (a.pending, a.packets, a.checks, a.bytes_skipped, a._base)
-        took = a.whole(chunk)
+        took = a._take_whole(chunk)
         if not took:
             assert (a.pending, a.packets, a.checks, a.bytes_skipped, a._base) == before
             out_a = a.feed(chunk)

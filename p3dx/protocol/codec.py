@@ -409,7 +409,7 @@ class Deframer:
         """Bytes held back waiting for the rest of a packet (always < 252)."""
         return len(self._buf)
 
-    def whole(self, chunk: bytes | bytearray) -> bool:
+    def _take_whole(self, chunk: bytes | bytearray) -> bool:
         """Take ``chunk`` if it is exactly one good packet and nothing is pending (the
         usual read: one SIP); returns False, changing nothing, otherwise (then
         :meth:`feed` it). The same bookkeeping as :meth:`feed` would do for it, in one
