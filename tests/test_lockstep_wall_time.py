@@ -136,7 +136,7 @@ def test_lockstep_connect_to_a_silent_port_still_tries_every_rate(lockstep: bool
     master, slave = os.openpty()
     try:
         with pytest.raises(P3dxError) as err:
-            p3dx.connect(os.ttyname(slave), lockstep=lockstep)
+            p3dx.connect(os.ttyname(slave), lockstep=lockstep, step_timeout_s=0.05)
         assert "tried 9600, 38400, 115200, 19200, 57600 baud" in str(err.value)
     finally:
         os.close(master)
