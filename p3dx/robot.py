@@ -73,7 +73,7 @@ from p3dx.protocol import (
     MotorSIP,
     encode_command,
 )
-from p3dx.protocol.codec import _int_packet
+from p3dx.protocol.codec import _int_packet, _mutable_twin
 from p3dx.recording import DEFAULT_MAX_BYTES, CaptureWriter
 from p3dx.transport import open_transport
 
@@ -191,23 +191,7 @@ def _state_builder() -> type | None:
     classes of the same slot layout), frozen from there on: equal, hashable and immutable as
     any RobotState. Should an interpreter refuse the assignment, RobotState() is used.
     """
-    fields = [
-        (f.name, f.type, dataclasses.field(default=f.default))
-        if f.default is not dataclasses.MISSING
-        else (f.name, f.type)
-        for f in dataclasses.fields(RobotState)
-    ]
-    twin = dataclasses.make_dataclass(
-        "_RobotStateBuilder", fields, slots=True, eq=False, repr=False, match_args=False
-    )
-    try:
-        probe: object = object.__new__(twin)
-        probe.__class__ = RobotState
-    except TypeError:
-        return None
-    if twin.__slots__ != RobotState.__slots__:  # type: ignore[attr-defined]
-        return None
-    return twin
+    return _mutable_twin(RobotState)
 
 
 _BUILDER: type = _state_builder() or RobotState
