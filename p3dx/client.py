@@ -1316,23 +1316,13 @@ class ArcosClient:
         taps = self._taps
         if taps:
             self._call_taps(taps, "rx", t, raw, decoded)
-        if decoded.__class__ is MotorSIP:
-            # a SIP of the open session (the one packet per cycle): no handshake queue,
-            # not a CONFIG, not a reset; the same steps as below, fewer tests
-            for fn in self._listeners.get(ptype, ()):
-                try:
-                    fn(t, raw, decoded)
-                except Exception:
-                    self._stats.callback_errors += 1
-                    if self._stats.callback_errors <= 3:
-                        log.exception("listener %r raised (I/O continues)", fn)
-            self._publish_sip(raw, decoded, t, now)  # type: ignore[arg-type]
-            return
-        if hsq is not None and not self._opened:
-            hsq.put(raw)
-        if isinstance(decoded, ConfigPacket):
-            self.config = decoded
-            self._config_event.set()
+        is_sip = decoded.__class__ is MotorSIP
+        if not is_sip:  # a SIP of the open session skips these (the one packet per cycle)
+            if hsq is not None and not self._opened:
+                hsq.put(raw)
+            if isinstance(decoded, ConfigPacket):
+                self.config = decoded
+                self._config_event.set()
         for fn in self._listeners.get(ptype, ()):
             try:
                 fn(t, raw, decoded)
@@ -1340,8 +1330,8 @@ class ArcosClient:
                 self._stats.callback_errors += 1
                 if self._stats.callback_errors <= 3:
                     log.exception("listener %r raised (I/O continues)", fn)
-        if isinstance(decoded, MotorSIP):
-            self._publish_sip(raw, decoded, t, now)
+        if is_sip:
+            self._publish_sip(raw, decoded, t, now)  # type: ignore[arg-type]
         elif ptype in (_T_RESET, _T_RESET_DATA) and self._opened:
             self._declare_lost(f"robot reported a controller reset (0x{ptype:02X})")
 
