@@ -13,6 +13,9 @@ command computed from an older SIP is told apart:
   reader thread with VEL <code> + RVEL 0;
 * ``robot``: the Robot API, ``wait_sip`` -> ``set_velocity(<code> mm/s, 0)`` on the main
   thread;
+* ``floor``: no p3dx on the path: raw ``select``/``os.read``/``os.write`` on the pty, the
+  VEL looked up by the SIP's sequence byte. What any Python client costs on this machine:
+  the floor the other three are judged against;
 * ``track``: ``python -m tools track --port PTY`` (the fuzzy eight); its VEL is the
   controller's, so a command is attributed to the latest SIP before it (same-cycle = one
   arrived before the next SIP).
@@ -59,7 +62,7 @@ from p3dx.protocol import (  # noqa: E402
 )
 
 CYCLE_NS = 100_000_000
-CLIENTS = ("listener", "robot", "track")
+CLIENTS = ("floor", "listener", "robot", "track")
 
 _C_ROBOT = r"""
 #define _GNU_SOURCE
@@ -276,6 +279,31 @@ time.sleep(seconds)
 c.close()
 """
 
+_FLOOR = """
+import os, select, sys, time, tty
+from p3dx.protocol import Command, encode_command
+url, seconds, at = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
+fd = os.open(url, os.O_RDWR | os.O_NOCTTY)
+tty.setraw(fd)
+for c in (Command.SYNC0, Command.SYNC1, Command.SYNC2):
+    os.write(fd, encode_command(c))
+    if select.select([fd], [], [], 1.0)[0]:
+        time.sleep(0.02)
+        os.read(fd, 4096)
+os.write(fd, encode_command(Command.OPEN, 0))
+os.write(fd, encode_command(Command.ENABLE, 1))
+rvel0 = encode_command(Command.RVEL, 0)
+vels = [encode_command(Command.VEL, i) + rvel0 for i in range(256)]
+end = time.monotonic() + seconds
+while time.monotonic() < end:
+    if not select.select([fd], [], [], 0.5)[0]:
+        continue
+    b = os.read(fd, 4096)
+    if len(b) > at and b[3] in (0x32, 0x33):
+        os.write(fd, vels[b[at]])
+os.write(fd, encode_command(Command.CLOSE))
+"""
+
 _ROBOT = """
 import math, sys, time
 import p3dx
@@ -442,7 +470,9 @@ def _run_one(
         pty = robot.stdout.readline().strip()
         env = {**os.environ, "PYTHONPATH": str(_ROOT)}
         total = seconds + settle_s + 2.0
-        if client == "listener":
+        if client == "floor":
+            cmd = [sys.executable, "-c", _FLOOR, pty, str(total), robot_args[-1]]
+        elif client == "listener":
             cmd = [sys.executable, "-c", _LISTENER, pty, str(total)]
         elif client == "robot":
             cmd = [sys.executable, "-c", _ROBOT, pty, str(total)]

@@ -289,6 +289,64 @@ def test_velocity_mode_loop_gives_the_same_floats_as_one_substep_at_a_time(
         assert [getattr(fast, a) for a in _STATE] == [getattr(slow, a) for a in _STATE]
 
 
+def test_the_bench_cruise_reaches_a_fixed_point_of_the_floats() -> None:
+    """bench/emulator.py's client holds VEL 100 mm/s, RVEL 5 deg/s: within 10 s the
+    velocities stop changing, bit for bit (the case the velocity loop's reuse is for), and
+    the pose goes on matching the sub-step by sub-step integration."""
+    fast, slow = RobotModel("laser"), RobotModel("laser")
+    for m in (fast, slow):
+        m.command_velocity(0.1)
+        m.command_rotation(math.radians(5.0))
+    seen = []
+    for _ in range(600):
+        fast._step_chunks([0.02] * 5)
+        for _ in range(20):
+            slow._substep(0.005)
+        seen.append((fast.u_m_s, fast.w_rad_s))
+    assert len(set(seen[-100:])) == 1
+    assert [getattr(fast, a) for a in _STATE] == [getattr(slow, a) for a in _STATE]
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    name=st.sampled_from(["laser", "no-laser", "laut"]),
+    slow_limits=st.booleans(),
+    cruises=st.lists(
+        st.tuples(
+            st.floats(-0.9, 0.9) | st.sampled_from([0.0, 0.1, -0.75]),
+            st.floats(-2.0, 2.0) | st.sampled_from([0.0, 0.0872, -1.745]),
+            st.floats(9.0, 14.0),
+            st.sampled_from([0.02, 0.013, 0.1]),
+            st.booleans(),
+        ),
+        min_size=1,
+        max_size=3,
+    ),
+)
+def test_a_long_cruise_gives_the_floats_of_one_substep_at_a_time(
+    name: str, slow_limits: bool, cruises: list[tuple[float, float, float, float, bool]]
+) -> None:
+    """A constant command held for 9-14 s brings the velocities to a fixed point of the
+    floats, where the velocity loop reuses the last sub-step's stages (only the pose moves
+    on): every float, the sign of a zero included, must equal the sub-step by sub-step
+    integration, through the fixed point and out of it at the next command."""
+    limits = Limits(accel_m_s2=0.1, decel_m_s2=0.2) if slow_limits else None
+    fast = RobotModel(name, pose=(0.1, -0.2, 3.0), limits=limits)
+    slow = RobotModel(name, pose=(0.1, -0.2, 3.0), limits=limits)
+    for v, w, seconds, dt, hold in cruises:
+        for m in (fast, slow):
+            m.command_velocity(v)
+            m.command_rotation(w)
+            m.hold = hold
+        for _ in range(round(seconds / dt)):
+            fast.step(dt)
+            if dt > 0.0 and not slow.at_rest:
+                n = max(1, math.ceil(dt / slow.substep_s - 1e-9))
+                for _ in range(n):
+                    slow._substep(dt / n)
+        assert [getattr(fast, a).hex() for a in _STATE] == [getattr(slow, a).hex() for a in _STATE]
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     name=st.sampled_from(["laser", "no-laser", "laut"]),

@@ -801,6 +801,9 @@ class RobotModel:
         dwh = w / dc / 1000.0 * eb
         left0, right0 = u - dwh, u + dwh
         k, mark = 0, marks[0] if marks else -1
+        mu = mw = mh = mu_sign = mw_sign = math.nan  # the fixed point's key: none yet
+        memo: tuple[float, ...] = ()
+        left_step = right_step = 0.0
         for i, dt in enumerate(dts):
             if dt == 0.0 or (u == 0.0 and w == 0.0 and rest_u and rest_w):
                 n = 0  # step's skips: no time, or at rest (time changes nothing)
@@ -812,6 +815,40 @@ class RobotModel:
                 hh = h / 2
             for _ in range(n):
                 u0, w0, th0 = u, w, th
+                if (
+                    u0 == mu
+                    and w0 == mw
+                    and h == mh
+                    and (u0 or copysign(1.0, u0) == mu_sign)
+                    and (w0 or copysign(1.0, w0) == mw_sign)
+                ):
+                    # The velocity stages depend on (u0, w0, h) and the set-points only, not
+                    # on the pose: a sub-step that starts where the last one did (a cruise at
+                    # a constant command ends in such a fixed point of the floats) has the
+                    # same stages and the same new velocities; only the pose moves on.
+                    u2, w2, u3, w3, u4, w4, u_raw, u, w = memo
+                    th2, th3, th4 = th0 + w0 * hh, th0 + w2 * hh, th0 + w3 * h
+                    x += (
+                        (u0 * cos(th0) + 2.0 * (u2 * cos(th2)) + 2.0 * (u3 * cos(th3))
+                         + u4 * cos(th4))
+                        * h
+                        / 6.0
+                    )  # fmt: skip
+                    y += (
+                        (u0 * sin(th0) + 2.0 * (u2 * sin(th2)) + 2.0 * (u3 * sin(th3))
+                         + u4 * sin(th4))
+                        * h
+                        / 6.0
+                    )  # fmt: skip
+                    dth = (w0 + 2.0 * w2 + 2.0 * w3 + w4) * h / 6.0
+                    path += (u0 + u_raw) / 2.0 * h
+                    a = fmod(th0 + dth + pi, two_pi)
+                    if a <= 0.0:
+                        a += two_pi
+                    th = a - pi
+                    lt += left_step
+                    rt += right_step
+                    continue
                 du1 = (t3 * w0 * w0 - t4 * u0 + u_ref) / t1
                 if not -m_acc <= du1 <= m_acc:
                     a = acc if (u0 == 0.0 or (du1 > 0.0) == (u0 > 0.0)) else dec
@@ -861,6 +898,7 @@ class RobotModel:
                 )
                 dth = (w0 + 2.0 * w2 + 2.0 * w3 + w4) * h / 6.0
                 path += (u0 + u) / 2.0 * h
+                u_raw = u
                 if abs(u) > v_cap and abs(u) > abs(u0):
                     u = copysign(max(v_cap, abs(u0)), u)
                 if abs(w) > w_cap and abs(w) > abs(w0):
@@ -875,8 +913,14 @@ class RobotModel:
                 th = a - pi
                 dwh = w / dc / 1000.0 * eb
                 left, right = u - dwh, u + dwh
-                lt += (left0 + left) / 2.0 * h
-                rt += (right0 + right) / 2.0 * h
+                left_step, right_step = (left0 + left) / 2.0 * h, (right0 + right) / 2.0 * h
+                lt += left_step
+                rt += right_step
+                if u == u0 and w == w0 and left == left0 and right == right0:
+                    # a fixed point: the next sub-step from here, at this h, is the same
+                    mu, mw, mh = u0, w0, h
+                    mu_sign, mw_sign = copysign(1.0, u0), copysign(1.0, w0)
+                    memo = (u2, w2, u3, w3, u4, w4, u_raw, u, w)
                 left0, right0 = left, right
             if i == mark:
                 self.u_m_s, self.w_rad_s, self.theta_rad = u, w, th
