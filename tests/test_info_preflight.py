@@ -68,7 +68,7 @@ def test_port_from_the_environment_and_the_config_file(
         assert f"port       {h.url} at 9600 baud" in capsys.readouterr().out
         # emulator options with a port: usage
         assert main(["info", "--config", str(cfg), "--faults", "estop=0-1"]) == 2
-        assert "only to the built-in emulator" in capsys.readouterr().err
+        assert "needs the built-in emulator" in capsys.readouterr().err
 
 
 def test_a_link_failure_is_not_ready_exit_1(capsys: pytest.CaptureFixture[str]) -> None:

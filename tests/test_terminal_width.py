@@ -246,9 +246,9 @@ POST_PARSE: list[tuple[list[str], tuple[str, ...]]] = [
     (["teleop", "--lockstep"], ("--lockstep does not apply", "real time")),
     (["replay", "nothing.jsonl"], ("give one of --against-emulator --against-law",)),
     (["track", "--port", "/dev/null", "--lockstep"],
-     ("--lockstep applies only to the built-in emulator",)),
+     ("--lockstep needs the built-in emulator (--emulator)",)),
     (["teleop", "--port", "/dev/null", "--faults", "drop=0.1", "--room", "6x4"],
-     ("--faults, --room apply only to the built-in emulator",)),
+     ("--faults, --room need the built-in emulator (--emulator)",)),
     (["identify", "--fill", "ideal", "nothing"], ("--fill ideal:", "has no parameters")),
     (["track", "--lockstep", "--controller", "tanh", "--rv-max", "0.3"],
      ("l = RVmax - TVmax = 0 m/s is not > 0",)),
@@ -269,9 +269,9 @@ POST_PARSE: list[tuple[list[str], tuple[str, ...]]] = [
     (["experiments", "--tv-max", "0.1"], ("--tv-max 0.1:", "0.2 m/s per axis (--force)")),
     (["experiments", "--v-pos", "0.9"], ("--v-pos 0.9 > --rv-max 0.4: 0.65 m/s (--force)",)),
     (["track", "--port", "/dev/null", "--faults", "drop=0.1"],
-     ("--faults applies only to the built-in emulator (--emulator)",)),
+     ("--faults needs the built-in emulator (--emulator)",)),
     (["info", "--port", "/dev/null", "--dynamics", "laut"],
-     ("--dynamics applies only to the built-in emulator (--emulator)",)),
+     ("--dynamics needs the built-in emulator (--emulator)",)),
     (["teleop", "--lockstep"], ("--lockstep does not apply: a person drives in real time",)),
 ]  # fmt: skip
 
@@ -408,11 +408,11 @@ def test_usage_line_keeps_advice_that_names_an_option() -> None:
     assert line == prefix + "--tv-max 0.1: line needs 0.2 m/s per axis (--force)"
     line = usage_line(prefix, "--v-pos 0.9 > --rv-max 0.4: 0.65 m/s at |vD| = 0.15 (--force)")
     assert line == prefix + "--v-pos 0.9 > --rv-max 0.4: 0.65 m/s (--force)"
-    line = usage_line("p3dx track: error: ", "--faults applies only to the built-in emulator "
+    line = usage_line("p3dx track: error: ", "--faults needs the built-in emulator "
                       "(add --emulator to rehearse; the robot is /dev/ttyUSB0, from --port, "
                       "P3DX_PORT or a config file)")  # fmt: skip
-    assert line == "p3dx track: error: --faults applies only to the built-in emulator (--emulator)"
-    both = "--faults, --room apply only to the built-in emulator"
+    assert line == "p3dx track: error: --faults needs the built-in emulator (--emulator)"
+    both = "--faults, --room, --pose need the built-in emulator"
     line = usage_line("p3dx teleop: error: ", f"{both} (add --emulator to rehearse; the robot "
                       "is /dev/ttyUSB0)")  # fmt: skip
     assert line == f"p3dx teleop: error: {both}"

@@ -113,9 +113,9 @@ class LinkSettings:
                 if on
             ]
             if given:
-                verb = "applies" if len(given) == 1 else "apply"
+                verb = "needs" if len(given) == 1 else "need"  # (short: the advice fits 80)
                 raise UsageError(  # the reason first: a terminal line may lose the bracket
-                    f"{', '.join(given)} {verb} only to the built-in emulator (add --emulator "
+                    f"{', '.join(given)} {verb} the built-in emulator (add --emulator "
                     f"to rehearse; the robot is {self.port}, from --port, P3DX_PORT or a "
                     "config file)"
                 )
