@@ -826,66 +826,66 @@ class RobotModel:
                     # on the pose: a sub-step that starts where the last one did (a cruise at
                     # a constant command ends in such a fixed point of the floats) has the
                     # same stages and the same new velocities; only the pose moves on.
-                    u2, w2, u3, w3, u4, w4, u_raw, u, w = memo
-                    th2, th3, th4 = th0 + w0 * hh, th0 + w2 * hh, th0 + w3 * h
-                    x += (
-                        (u0 * cos(th0) + 2.0 * (u2 * cos(th2)) + 2.0 * (u3 * cos(th3))
-                         + u4 * cos(th4))
-                        * h
-                        / 6.0
-                    )  # fmt: skip
-                    y += (
-                        (u0 * sin(th0) + 2.0 * (u2 * sin(th2)) + 2.0 * (u3 * sin(th3))
-                         + u4 * sin(th4))
-                        * h
-                        / 6.0
-                    )  # fmt: skip
-                    dth = (w0 + 2.0 * w2 + 2.0 * w3 + w4) * h / 6.0
-                    path += (u0 + u_raw) / 2.0 * h
-                    a = fmod(th0 + dth + pi, two_pi)
-                    if a <= 0.0:
-                        a += two_pi
-                    th = a - pi
-                    lt += left_step
-                    rt += right_step
-                    continue
-                du1 = (t3 * w0 * w0 - t4 * u0 + u_ref) / t1
-                if not -m_acc <= du1 <= m_acc:
-                    a = acc if (u0 == 0.0 or (du1 > 0.0) == (u0 > 0.0)) else dec
-                    du1 = a if du1 > a else -a if du1 < -a else du1
-                dw1 = (nt5 * u0 * w0 - t6 * w0 + w_ref) / t2
-                if not -m_racc <= dw1 <= m_racc:
-                    a = racc if (w0 == 0.0 or (dw1 > 0.0) == (w0 > 0.0)) else rdec
-                    dw1 = a if dw1 > a else -a if dw1 < -a else dw1
-                u2, w2, th2 = u0 + du1 * hh, w0 + dw1 * hh, th0 + w0 * hh
-                du2 = (t3 * w2 * w2 - t4 * u2 + u_ref) / t1
-                if not -m_acc <= du2 <= m_acc:
-                    a = acc if (u2 == 0.0 or (du2 > 0.0) == (u2 > 0.0)) else dec
-                    du2 = a if du2 > a else -a if du2 < -a else du2
-                dw2 = (nt5 * u2 * w2 - t6 * w2 + w_ref) / t2
-                if not -m_racc <= dw2 <= m_racc:
-                    a = racc if (w2 == 0.0 or (dw2 > 0.0) == (w2 > 0.0)) else rdec
-                    dw2 = a if dw2 > a else -a if dw2 < -a else dw2
-                u3, w3, th3 = u0 + du2 * hh, w0 + dw2 * hh, th0 + w2 * hh
-                du3 = (t3 * w3 * w3 - t4 * u3 + u_ref) / t1
-                if not -m_acc <= du3 <= m_acc:
-                    a = acc if (u3 == 0.0 or (du3 > 0.0) == (u3 > 0.0)) else dec
-                    du3 = a if du3 > a else -a if du3 < -a else du3
-                dw3 = (nt5 * u3 * w3 - t6 * w3 + w_ref) / t2
-                if not -m_racc <= dw3 <= m_racc:
-                    a = racc if (w3 == 0.0 or (dw3 > 0.0) == (w3 > 0.0)) else rdec
-                    dw3 = a if dw3 > a else -a if dw3 < -a else dw3
-                u4, w4, th4 = u0 + du3 * h, w0 + dw3 * h, th0 + w3 * h
-                du4 = (t3 * w4 * w4 - t4 * u4 + u_ref) / t1
-                if not -m_acc <= du4 <= m_acc:
-                    a = acc if (u4 == 0.0 or (du4 > 0.0) == (u4 > 0.0)) else dec
-                    du4 = a if du4 > a else -a if du4 < -a else du4
-                dw4 = (nt5 * u4 * w4 - t6 * w4 + w_ref) / t2
-                if not -m_racc <= dw4 <= m_racc:
-                    a = racc if (w4 == 0.0 or (dw4 > 0.0) == (w4 > 0.0)) else rdec
-                    dw4 = a if dw4 > a else -a if dw4 < -a else dw4
-                u = u0 + (du1 + 2.0 * du2 + 2.0 * du3 + du4) * h / 6.0
-                w = w0 + (dw1 + 2.0 * dw2 + 2.0 * dw3 + dw4) * h / 6.0
+                    u2, w2, u3, w3, u4, w4, u_raw, u, w, left_step, right_step = memo
+                    fixed = True
+                else:
+                    du1 = (t3 * w0 * w0 - t4 * u0 + u_ref) / t1
+                    if not -m_acc <= du1 <= m_acc:
+                        a = acc if (u0 == 0.0 or (du1 > 0.0) == (u0 > 0.0)) else dec
+                        du1 = a if du1 > a else -a if du1 < -a else du1
+                    dw1 = (nt5 * u0 * w0 - t6 * w0 + w_ref) / t2
+                    if not -m_racc <= dw1 <= m_racc:
+                        a = racc if (w0 == 0.0 or (dw1 > 0.0) == (w0 > 0.0)) else rdec
+                        dw1 = a if dw1 > a else -a if dw1 < -a else dw1
+                    u2, w2 = u0 + du1 * hh, w0 + dw1 * hh
+                    du2 = (t3 * w2 * w2 - t4 * u2 + u_ref) / t1
+                    if not -m_acc <= du2 <= m_acc:
+                        a = acc if (u2 == 0.0 or (du2 > 0.0) == (u2 > 0.0)) else dec
+                        du2 = a if du2 > a else -a if du2 < -a else du2
+                    dw2 = (nt5 * u2 * w2 - t6 * w2 + w_ref) / t2
+                    if not -m_racc <= dw2 <= m_racc:
+                        a = racc if (w2 == 0.0 or (dw2 > 0.0) == (w2 > 0.0)) else rdec
+                        dw2 = a if dw2 > a else -a if dw2 < -a else dw2
+                    u3, w3 = u0 + du2 * hh, w0 + dw2 * hh
+                    du3 = (t3 * w3 * w3 - t4 * u3 + u_ref) / t1
+                    if not -m_acc <= du3 <= m_acc:
+                        a = acc if (u3 == 0.0 or (du3 > 0.0) == (u3 > 0.0)) else dec
+                        du3 = a if du3 > a else -a if du3 < -a else du3
+                    dw3 = (nt5 * u3 * w3 - t6 * w3 + w_ref) / t2
+                    if not -m_racc <= dw3 <= m_racc:
+                        a = racc if (w3 == 0.0 or (dw3 > 0.0) == (w3 > 0.0)) else rdec
+                        dw3 = a if dw3 > a else -a if dw3 < -a else dw3
+                    u4, w4 = u0 + du3 * h, w0 + dw3 * h
+                    du4 = (t3 * w4 * w4 - t4 * u4 + u_ref) / t1
+                    if not -m_acc <= du4 <= m_acc:
+                        a = acc if (u4 == 0.0 or (du4 > 0.0) == (u4 > 0.0)) else dec
+                        du4 = a if du4 > a else -a if du4 < -a else du4
+                    dw4 = (nt5 * u4 * w4 - t6 * w4 + w_ref) / t2
+                    if not -m_racc <= dw4 <= m_racc:
+                        a = racc if (w4 == 0.0 or (dw4 > 0.0) == (w4 > 0.0)) else rdec
+                        dw4 = a if dw4 > a else -a if dw4 < -a else dw4
+                    u = u_raw = u0 + (du1 + 2.0 * du2 + 2.0 * du3 + du4) * h / 6.0
+                    w = w0 + (dw1 + 2.0 * dw2 + 2.0 * dw3 + dw4) * h / 6.0
+                    if abs(u) > v_cap and abs(u) > abs(u0):
+                        u = copysign(max(v_cap, abs(u0)), u)
+                    if abs(w) > w_cap and abs(w) > abs(w0):
+                        w = copysign(max(w_cap, abs(w0)), w)
+                    if rest_u and abs(u) < _STOP_EPS_M_S:
+                        u = 0.0
+                    if rest_w and abs(w) < _STOP_EPS_RAD_S:
+                        w = 0.0
+                    dwh = w / dc / 1000.0 * eb
+                    left, right = u - dwh, u + dwh
+                    left_step, right_step = (left0 + left) / 2.0 * h, (right0 + right) / 2.0 * h
+                    fixed = u == u0 and w == w0 and left == left0 and right == right0
+                    left0, right0 = left, right
+                    if fixed:
+                        # a fixed point: the next sub-step from here, at this h, is the same
+                        mu, mw, mh = u0, w0, h
+                        mu_sign, mw_sign = copysign(1.0, u0), copysign(1.0, w0)
+                        memo = (u2, w2, u3, w3, u4, w4, u_raw, u, w, left_step, right_step)
+                # the pose (the stages' headings from th0, which moves on at a fixed point)
+                th2, th3, th4 = th0 + w0 * hh, th0 + w2 * hh, th0 + w3 * h
                 x += (
                     (u0 * cos(th0) + 2.0 * (u2 * cos(th2)) + 2.0 * (u3 * cos(th3)) + u4 * cos(th4))
                     * h
@@ -897,31 +897,13 @@ class RobotModel:
                     / 6.0
                 )
                 dth = (w0 + 2.0 * w2 + 2.0 * w3 + w4) * h / 6.0
-                path += (u0 + u) / 2.0 * h
-                u_raw = u
-                if abs(u) > v_cap and abs(u) > abs(u0):
-                    u = copysign(max(v_cap, abs(u0)), u)
-                if abs(w) > w_cap and abs(w) > abs(w0):
-                    w = copysign(max(w_cap, abs(w0)), w)
-                if rest_u and abs(u) < _STOP_EPS_M_S:
-                    u = 0.0
-                if rest_w and abs(w) < _STOP_EPS_RAD_S:
-                    w = 0.0
+                path += (u0 + u_raw) / 2.0 * h
                 a = fmod(th0 + dth + pi, two_pi)
                 if a <= 0.0:
                     a += two_pi
                 th = a - pi
-                dwh = w / dc / 1000.0 * eb
-                left, right = u - dwh, u + dwh
-                left_step, right_step = (left0 + left) / 2.0 * h, (right0 + right) / 2.0 * h
                 lt += left_step
                 rt += right_step
-                if u == u0 and w == w0 and left == left0 and right == right0:
-                    # a fixed point: the next sub-step from here, at this h, is the same
-                    mu, mw, mh = u0, w0, h
-                    mu_sign, mw_sign = copysign(1.0, u0), copysign(1.0, w0)
-                    memo = (u2, w2, u3, w3, u4, w4, u_raw, u, w)
-                left0, right0 = left, right
             if i == mark:
                 self.u_m_s, self.w_rad_s, self.theta_rad = u, w, th
                 self.x_m, self.y_m = x, y
