@@ -222,7 +222,7 @@ def test_emulator_flag_beats_config_port(
             "--duration", "1", "--out", str(out)]  # fmt: skip
     assert main(argv) == 2  # --lockstep with a robot port
     err = _one_error(capsys, "p3dx track: error: ")
-    assert "--lockstep applies only to the built-in emulator" in err and "--emulator" in err
+    assert "--lockstep needs the built-in emulator" in err and "--emulator" in err
     assert main([*argv, "--emulator"]) == 0
     assert main([*argv[:-2], "--port", "emulator", "--out", str(tmp_path / "r2")]) == 0
     capsys.readouterr()

@@ -48,7 +48,7 @@ def test_info_runs_with_a_map_and_refuses_world_options_with_a_port(
     assert main(["info", "--lockstep", "--sips", "1", "--map", str(lab)]) == 0
     assert capsys.readouterr().out.strip().splitlines()[-1] == "READY"
     assert main(["info", "--port", "/dev/null", "--odometry", "realistic"]) == 2
-    assert "--odometry applies only to the built-in emulator" in capsys.readouterr().err
+    assert "--odometry needs the built-in emulator" in capsys.readouterr().err
     assert main(["info", "--room", "3x3", "--map", str(lab)]) == 2
     assert "--room and --map exclude each other" in capsys.readouterr().err
 
