@@ -13,7 +13,10 @@
     against the 100 ms schedule), SIPs late on the grid and "slipped" ones (late right after
     a late one: a burst). Targets (issue 18): CPU <= 0.5 %, p99 <= 0.5 ms, nothing slipped.
     Then ``p3dx emulate --tcp`` (no pacing, no line) with the same client: the floor of the
-    per-cycle work (physics, SIP, commands) without the serial-line emulation. Then the pty
+    per-cycle work (physics, SIP, commands) without the serial-line emulation. Then the
+    Python floor: the same wake-ups (the tick, the paced writes of a SIP of the emulator's
+    size at 30 ms at most apart, the client's command) in a 30-line Python loop with no
+    emulator behind it: what the wake-ups alone cost a Python process here. Then the pty
     in this process, timed at the emulator's writes (its taps): what the emulator does,
     without the client's own scheduling.
 (c) pacing: SIP first->last byte at the client at 9600, 38400 and 115200 (HOSTBAUD), against
@@ -232,6 +235,7 @@ def bench_realtime(seconds: float, pace: bool) -> None:
         print("    " + cpu)
         print("    " + _periods("client, SIP first byte", c.starts))
     bench_tcp(seconds)
+    bench_floor(seconds)
     # (b2) in-process, timed at the emulator's own writes (shares the GIL with this client)
     emu = Emulator(dynamics="laser")
     tx: list[tuple[float, bytes]] = []
@@ -257,6 +261,56 @@ def bench_realtime(seconds: float, pace: bool) -> None:
         f"{emu.counters.tick_overruns}, line-busy {emu.counters.line_busy_cycles}), {_load()}"
     )
     print("    " + _periods("emulator", starts))
+
+
+_FLOOR = """
+import math, os, select, sys, time, tty
+sip, baud, grain = bytes.fromhex(sys.argv[1]), int(sys.argv[2]), 0.030
+m, s = os.openpty()
+tty.setraw(s)
+print(os.ttyname(s), flush=True)
+byte_s = 10.0 / baud
+span = (len(sip) - 1) * byte_s
+steps = max(1, math.ceil(span / grain - 1e-9))
+mono = time.monotonic
+tick = mono() + 0.1
+while True:
+    plan = [(tick + j * span / steps, int(j * span / steps / byte_s + 1e-6) + 1)
+            for j in range(steps)] + [(tick + span, len(sip))]
+    pos = 0
+    for t, end in plan:
+        while (left := t - mono()) > 0:
+            if select.select([m], [], [], left)[0]:
+                os.read(m, 4096)  # the client's command, dropped
+        os.write(m, sip[pos:end])
+        pos = end
+    tick += 0.1
+"""
+
+
+def bench_floor(seconds: float) -> None:
+    """The emulator's wake-up pattern with no emulator behind it (a Python floor)."""
+    emu = Emulator(dynamics="laser")
+    emu.feed(b"".join(encode_command(c) for c in (0, 1, 2)) + encode_command(Command.OPEN))
+    for _ in range(10):  # past OPEN's first SIPs: one of the usual size
+        emu.advance(emu.cycle_s)
+        sip = b"".join(chunk for _, chunk in emu.tick_out())
+    for baud in (9600, 38400):
+        proc = subprocess.Popen([sys.executable, "-c", _FLOOR, sip.hex(), str(baud)],
+                                stdout=subprocess.PIPE, text=True)  # fmt: skip
+        try:
+            assert proc.stdout is not None
+            fd = _open(proc.stdout.readline().strip())
+            try:
+                _, cpu = _measure(proc, fd, seconds)
+            finally:
+                os.close(fd)
+        finally:
+            proc.kill()
+            proc.wait(timeout=10)
+        print(f"(b) the Python floor of those wake-ups at {baud} baud ({len(sip)}-byte SIP, "
+              f"paced, no emulator), {seconds:g} s, {_load()}")  # fmt: skip
+        print("    " + cpu)
 
 
 def bench_tcp(seconds: float) -> None:
