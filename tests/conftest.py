@@ -14,6 +14,39 @@ settings.register_profile("p3dx", deadline=None, suppress_health_check=[HealthCh
 settings.load_profile("p3dx")
 
 
+# Workers when pytest-xdist (the ``test`` extra) is installed and ``-n`` is not given: most
+# of the suite waits on subprocesses, ptys and the emulator's real-time clock, so two workers
+# nearly halve it even on two cores. ``-n 0`` runs it in one process.
+WORKERS = 2
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_cmdline_main(config: pytest.Config) -> None:
+    """Default to ``-n 2`` (README's ``python -m pytest -q`` stays the one command).
+
+    Runs before xdist's own hook, which turns ``numprocesses`` into workers. Not in a
+    worker, not with ``--pdb`` or ``--collect-only``, not when ``-n``/``--dist``/``--tx``
+    were given, and not without xdist (``-p no:xdist``, or a venv without the extra).
+    """
+    import os
+
+    if not config.pluginmanager.hasplugin("xdist") or os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    opt = config.option
+    if hasattr(config, "workerinput") or opt.usepdb or opt.collectonly:
+        return
+    if opt.numprocesses is None and opt.dist == "no" and not opt.tx:
+        opt.numprocesses = WORKERS
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Files with a test marked ``slow`` run first, so that under xdist none of those starts
+    last and sets the suite's tail alone. A stable sort by file: each file's tests stay
+    together and in order (module fixtures are made once), the order is otherwise kept."""
+    slow = {item.path for item in items if item.get_closest_marker("slow") is not None}
+    items.sort(key=lambda item: item.path not in slow)
+
+
 def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption(
         "--port", default=None, help="a real robot's URL, e.g. /dev/ttyUSB0 (hardware tests)"
