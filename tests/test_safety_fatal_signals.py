@@ -34,6 +34,8 @@ pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 STOP_CLOSE = [(int(Command.VEL), 0), (int(Command.RVEL), 0), (int(Command.CLOSE), 1)]
 MOTION = (int(Command.VEL), int(Command.RVEL), int(Command.VEL2))
+#: (track, excite) pairs of the signal matrix that take their signals side by side
+LANES = 3
 
 
 def _commands(chunks: list[bytes]) -> list[tuple[int, int | None]]:
@@ -214,11 +216,12 @@ def _run_signal(robots: dict[str, Robot], sig: int, tmp: Path,
 
 
 def test_signal_matrix(robots: dict[str, Robot], tmp_path: Path) -> None:
-    """Two lanes of (track, excite) pairs, each pair on its own two emulators, take the
-    signals in turn: every cell is still one process per emulator, half the wall time."""
+    """Three lanes of (track, excite) pairs, each pair on its own two emulators, take the
+    signals in turn: every cell is still one process per emulator, a third of the wall
+    time (six processes at once: the waits are on conditions, --stale 2 s the only limit)."""
     runs: list[tuple[int, bool]] = [(sig, False) for sig in _signals()]
     runs.append((int(signal.SIGTERM), True))
-    lanes = [robots, {name: Robot() for name in robots}]
+    lanes = [robots, *({name: Robot() for name in robots} for _ in range(LANES - 1))]
     results: dict[int, list[Cell]] = {}
     errors: list[BaseException] = []
 
@@ -237,8 +240,9 @@ def test_signal_matrix(robots: dict[str, Robot], tmp_path: Path) -> None:
         for t in threads:
             t.join()
     finally:
-        for r in lanes[1].values():
-            r.handle.close()
+        for extra in lanes[1:]:
+            for r in extra.values():
+                r.handle.close()
     if errors:
         raise errors[0]
     cells = [cell for i in sorted(results) for cell in results[i]]
