@@ -33,7 +33,7 @@ from tools.jobs.session import (
     run_dir,
 )
 from tools.options import UsageError, add_options, experiments_options, resolve
-from tools.term import StatusLine, cli_message, error_line, live, loop_logs_quiet
+from tools.term import StatusLine, cli_message, emit_folded, error_line, live, loop_logs_quiet
 
 COMMAND = "experiments"
 
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         kind = result.figures[0].suffix.lstrip(".").upper()
         print(f"figures: {result.figures[0].parent}/ ({len(result.figures)} {kind})")
     if result.figures_note:
-        print(result.figures_note)
+        emit_folded([result.figures_note])
     print(f"wall time {result.wall_time_s:.1f} s")
     sys.stdout.flush()
     code = result.exit_code

@@ -35,7 +35,7 @@ from tools.jobs.live import DEFAULT_HOST, DEFAULT_PORT, LiveError, LiveView, par
 from tools.jobs.ros2bag import ExportError, need_rosbags, write_bag
 from tools.jobs.session import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, on_robot_open
 from tools.options import UsageError
-from tools.term import emit, error_line
+from tools.term import emit, emit_folded, error_line
 
 COMMAND = "export"
 
@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     except ExportError as exc:
         code = EXIT_USAGE if "rosbags package" in str(exc) else EXIT_FAILURE
         return error_line(COMMAND, str(exc), code)
-    emit([report.describe()])
+    emit_folded([report.describe()])
     return EXIT_OK
 
 
@@ -162,7 +162,7 @@ class RunOutputs:
         except ExportError as exc:
             emit([f"p3dx {self.command}: warning: ROS 2 bag not written: {exc}"], sys.stderr)
             return False
-        emit([f"ros2 bag: {report.describe()}"])
+        emit_folded([f"ros2 bag: {report.describe()}"])
         return True
 
 

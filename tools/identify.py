@@ -25,7 +25,7 @@ from p3dx.errors import ConfigError
 from tools.jobs.identify import IdentifyError, IdentifyReport, run_identify, toml_text
 from tools.jobs.session import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from tools.options import UsageError, argtype, check_input_path, to_auto, to_float, to_int
-from tools.term import error_line
+from tools.term import emit_folded, error_line
 
 COMMAND = "identify"
 
@@ -194,8 +194,7 @@ def run(args: argparse.Namespace) -> int:
         return error_line(COMMAND, str(exc), EXIT_USAGE)
     except (IdentifyError, ValueError) as exc:
         return error_line(COMMAND, str(exc), EXIT_FAILURE)
-    for line in report_lines(report):
-        print(line)
+    emit_folded(report_lines(report))  # on a terminal, long lines wrap at spaces
     if args.json:
         try:
             Path(args.json).write_text(
@@ -221,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
             out.write_text(toml_text(report, name), encoding="utf-8")
         except OSError as exc:
             return error_line(COMMAND, f"cannot write {out}: {exc.strerror or exc}", EXIT_FAILURE)
-        print(f"wrote {out} (use: --dynamics {out})")
+        emit_folded([f"wrote {out} (use: --dynamics {out})"])
     sys.stdout.flush()
     return EXIT_OK
 

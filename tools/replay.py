@@ -35,7 +35,7 @@ from tools.jobs.replay import (
 )
 from tools.jobs.session import EXIT_FAILURE, EXIT_OK, EXIT_USAGE
 from tools.options import UsageError, check_input_path, to_dynamics
-from tools.term import error_line, loop_logs_quiet
+from tools.term import emit_folded, error_line, loop_logs_quiet
 
 COMMAND = "replay"
 
@@ -104,32 +104,37 @@ def _run_emulator(args: argparse.Namespace) -> int:
     rms_h, max_h, t_h = result.heading
     rms_v, rms_w = result.speed
     span = float(result.columns["t_s"][-1] - result.columns["t_s"][0]) if result.compared else 0.0
-    print(
+    _say(
         f"replayed {done.source} against the emulator (dynamics {done.dynamics}, "
         f"{done.dynamics_from}): {result.compared} SIPs compared over {span:.1f} s, "
         f"{result.commands_sent} client packets re-sent"
     )
-    print(
+    _say(
         f"position difference: RMS {rms_p * 1e3:.3f} mm, max {max_p * 1e3:.3f} mm (t = {t_p:.1f} s)"
     )
-    print(
+    _say(
         f"heading difference:  RMS {math.degrees(rms_h):.3f} deg, max "
         f"{math.degrees(max_h):.3f} deg (t = {t_h:.1f} s)"
     )
-    print(
+    _say(
         f"speed difference:    RMS {rms_v * 1e3:.1f} mm/s, turn rate RMS "
         f"{math.degrees(rms_w):.2f} deg/s"
     )
     if result.sips_unreadable:
-        print(f"{result.sips_unreadable} recorded SIPs were corrupted on the wire (skipped)")
+        _say(f"{result.sips_unreadable} recorded SIPs were corrupted on the wire (skipped)")
     for note in result.notes:
-        print(f"note: {note}")
-    print(f"written: {done.csv_path}")
+        _say(f"note: {note}")
+    _say(f"written: {done.csv_path}")
     if done.plot_path is not None:
-        print(f"written: {done.plot_path}")
+        _say(f"written: {done.plot_path}")
     if done.plot_note is not None:
-        print(done.plot_note)
+        _say(done.plot_note)
     return _damage(done.problem, result.compared, "SIPs")
+
+
+def _say(line: str) -> None:
+    """One line of the report, wrapped at spaces on a terminal (never cut mid-word)."""
+    emit_folded([line])
 
 
 def _damage(problem: str | None, used: int, what: str) -> int:
@@ -147,37 +152,37 @@ def _run_controller(args: argparse.Namespace) -> int:
     done = run_replay_controller(args.path, out=args.out)
     result = done.comparison
     assert isinstance(result, ControllerReplay)
-    print(
+    _say(
         f"replayed the law of {done.source} offline on the {result.source}: {result.cycles} cycles"
     )
     if result.law_diff is not None:
         du, dw = result.law_diff
-        print(f"law output vs log.csv:  max |du| {du:.3g} m/s, max |dw| {dw:.3g} rad/s")
+        _say(f"law output vs log.csv:  max |du| {du:.3g} m/s, max |dw| {dw:.3g} rad/s")
     if result.wire_diff is not None:
         dv, dr = result.wire_diff
-        print(
+        _say(
             f"commands on the wire:   max |dVEL| {dv} mm/s, max |dRVEL| {dr} deg/s "
             f"({result.wire_cycles_differing} of {result.cycles} cycles differ)"
         )
     if result.row_diff:
         worst = max(result.row_diff, key=lambda k: result.row_diff[k])
         if result.row_diff[worst] == 0.0:
-            print(
+            _say(
                 f"log.csv rows:           all {len(result.row_diff)} columns equal (pose, "
                 "reference, errors, gains, commands)"
             )
         else:
-            print(
+            _say(
                 f"log.csv rows:           largest difference {result.row_diff[worst]:.3g} ({worst})"
             )
-    print(
+    _say(
         "identical: the controller reproduces the recorded commands exactly"
         if result.identical
         else "DIFFERENT: the controller no longer gives the recorded commands"
     )
     for note in result.notes:
-        print(f"note: {note}")
-    print(f"written: {done.csv_path}")
+        _say(f"note: {note}")
+    _say(f"written: {done.csv_path}")
     return _damage(done.problem, result.cycles, "cycles")
 
 

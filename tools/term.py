@@ -720,6 +720,20 @@ def emit(lines: Sequence[str], stream: IO[str] | None = None) -> bool:
         return False
 
 
+def emit_folded(lines: Sequence[str], stream: IO[str] | None = None) -> bool:
+    """:func:`emit`, each line longer than the terminal wrapped at spaces (:func:`fold`), so
+    a report's long lines never break mid-word at the edge; lines that fit, lines with a
+    word (a path) wider than the terminal, which wraps it anyway, and all lines to a file
+    or a pipe are written as they are."""
+    out = sys.stdout if stream is None else stream
+    room = max(terminal_width(out) - 1, 20)
+    shown: list[str] = []
+    for line in lines:
+        parts = fold(line, out) if len(line) > room else [line]
+        shown.extend(parts if all(len(p) <= room for p in parts) else [line])
+    return emit(shown, out)
+
+
 def _silence(stream: IO[str]) -> None:
     try:
         devnull = os.open(os.devnull, os.O_WRONLY)
@@ -735,6 +749,7 @@ __all__ = [
     "StatusLine",
     "cli_message",
     "emit",
+    "emit_folded",
     "error_line",
     "failed_run",
     "fit",

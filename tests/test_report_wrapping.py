@@ -1,0 +1,77 @@
+"""The reports of ``identify``, ``replay`` and ``export`` at an 80-column terminal: a long
+line wraps at a space (the rest indented), never mid-word at the terminal's edge
+("autocorrelati" / "on"); piped, each line is written whole, as before."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+from test_terminal_width import Screen, _fits, run_on_pty
+from testkit import run_p3dx
+
+
+def _words_whole(screen: Screen, piped: str) -> None:
+    """Every line of the piped report is on the screen, its words unbroken."""
+    shown = " ".join(" ".join(ln.split()) for ln in screen.lines if ln.strip())
+    for line in piped.splitlines():
+        assert " ".join(line.split()) in shown, (line, screen.lines)
+
+
+@pytest.fixture(scope="module")
+def excite_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("wrap") / "excite"
+    done = run_p3dx("excite", "--lockstep", "--duration", "30", "--out", str(d))
+    assert done.returncode == 0, done.stderr
+    return d
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["identify", "{run}"],
+        ["replay", "{run}/capture.jsonl", "--against-emulator", "--out", "{tmp}"],
+    ],
+    ids=["identify", "replay-emulator"],
+)
+def test_long_report_lines_wrap_at_spaces(
+    excite_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, argv: list[str]
+) -> None:
+    monkeypatch.chdir(tmp_path)  # paths as a user gives them: relative, shorter than a line
+    run = os.path.relpath(excite_run, tmp_path)
+    args = [a.format(run=run, tmp=".") for a in argv]
+    piped = run_p3dx(*args)
+    assert piped.returncode == 0, piped.stderr
+    assert max(len(ln) for ln in piped.stdout.splitlines()) > 80  # there is something to wrap
+    code, screen, raw = run_on_pty(args, tmp_path)
+    assert code == 0, raw
+    _fits(screen, 80, raw)
+    _words_whole(screen, piped.stdout)
+    # a continued line is indented two spaces: it reads as the same line, not a new one
+    assert any(ln.startswith("  ") and ln.strip() for ln in screen.lines), screen.lines
+
+
+@pytest.mark.e2e
+def test_law_replay_report_wraps_at_spaces(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    run = "runs/a-run-folder-with-a-long-descriptive-name"
+    done = run_p3dx("track", "--lockstep", "--trajectory", "line", "--duration", "2",
+                    "--out", run)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    args = ["replay", run, "--against-law"]
+    piped = run_p3dx(*args)
+    assert piped.returncode == 0 and "identical" in piped.stdout, piped.stderr
+    code, screen, raw = run_on_pty(args, tmp_path)
+    assert code == 0, raw
+    _fits(screen, 80, raw)
+    _words_whole(screen, piped.stdout)
+
+
+def test_piped_report_lines_stay_whole(excite_run: Path) -> None:
+    done = run_p3dx("identify", str(excite_run))
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert any(ln.startswith("u equation:") and len(ln) > 100 for ln in lines), lines
+    assert not any(ln.startswith("  ") and "autocorrelation" in ln for ln in lines), lines
