@@ -16,7 +16,7 @@ from controller.excite import ExciteLaw
 from controller.loop import CycleRow
 from tools.export import add_run_outputs, run_outputs
 from tools.jobs.excite import ExciteSettings, run_excite
-from tools.jobs.session import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, run_values
+from tools.jobs.session import EXIT_FAILURE, EXIT_OK, EXIT_SIGINT, EXIT_USAGE, run_values
 from tools.options import EXCITE_ALL, FAULTS_HELP, UsageError, add_options, resolve
 from tools.term import (
     LiveWarnings,
@@ -106,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
         logs_quiet = loop_logs_quiet(getattr(args, "verbose", 0))
         with live(status), logs_quiet, run_outputs(args, COMMAND) as out:
             result = run_excite(settings, on_cycle=out.chain(None if quiet else show))
+            if result.exit_code == EXIT_SIGINT:
+                status.cover_echo()  # the "^C" the terminal echoed after the live line
     except UsageError as exc:
         return error_line(COMMAND, str(exc), EXIT_USAGE)
     except Exception as exc:  # a bug: still one line, the details in the debug log

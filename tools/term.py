@@ -124,6 +124,7 @@ class StatusLine:
         self._width = width
         self._last = -math.inf
         self._shown = 0
+        self._col = 0  # the cursor's column after the last write
         self._text: StatusText = ""
         self._drawn: StatusText = ""
 
@@ -154,7 +155,7 @@ class StatusLine:
         self._last = now
         self._draw(text)
 
-    def _draw(self, text: StatusText) -> None:
+    def _draw(self, text: StatusText, erase: str = "") -> None:
         width = self.width
         given = text
         if callable(text):
@@ -162,12 +163,13 @@ class StatusLine:
         line = text[:width] if isinstance(text, str) else fit(text, width)
         pad = max(min(self._shown, width) - len(line), 0)
         try:
-            self._stream.write("\r" + line + " " * pad)
+            self._stream.write("\r" + line + " " * pad + erase)
             self._stream.flush()
         except (OSError, ValueError):
             self.enabled = False
             return
         self._shown = len(line)
+        self._col = len(line) + pad
         self._drawn = given
 
     def clear(self) -> None:
@@ -179,7 +181,7 @@ class StatusLine:
             self._stream.flush()
         except (OSError, ValueError):
             self.enabled = False
-        self._shown = 0
+        self._shown = self._col = 0
 
     def say(self, line: str, stream: IO[str] | None = None) -> None:
         """Print ``line`` on a line of its own (to ``stream``, default stderr), then redraw."""
@@ -189,6 +191,30 @@ class StatusLine:
         emit(fold(line, out), out)
         if had and self.enabled and self._text:
             self._draw(self._text)
+
+    def cover_echo(self) -> None:
+        """Redraw the latest state over what the terminal echoed after it (the ``^C`` of a
+        Ctrl-C), out to the line's full width, so no leftover sits at the end of the line
+        that stays on screen."""
+        if not (self.enabled and self._shown and self._text):
+            return
+        width = self.width
+        col = self._col  # where the echo began: two columns, "^C"
+        if col + 2 <= width:  # inside the line: spaces cover it
+            self._shown = col + 2
+            self._draw(self._text)
+            return
+        # it reached the terminal's last column ("C" there), or wrapped onto the next line
+        # ("^" in the last column, "C" below): erase the rest of the line, and first the
+        # row below and back up (ANSI EL and CUU, as every terminal since the VT100 has)
+        undo = "\r\x1b[K\x1b[A" if col >= width else ""
+        try:
+            self._stream.write(undo)
+        except (OSError, ValueError):
+            self.enabled = False
+            return
+        self._shown = 0
+        self._draw(self._text, erase="\x1b[K")
 
     def close(self, *, keep: bool = True) -> None:
         """End the status line; idempotent.
@@ -208,7 +234,7 @@ class StatusLine:
                     pass
             else:
                 self.clear()
-        self._shown = 0
+        self._shown = self._col = 0
         self._text = self._drawn = ""
 
     def __enter__(self) -> StatusLine:

@@ -160,6 +160,8 @@ def run(args: argparse.Namespace) -> int:
         logs_quiet = loop_logs_quiet(getattr(args, "verbose", 0))
         with live(status), logs_quiet, run_outputs(args, COMMAND) as out:
             result = run_track(settings, on_cycle=out.chain(None if quiet else show))
+            if result.exit_code == EXIT_SIGINT:
+                status.cover_echo()  # the "^C" the terminal echoed after the live line
     except UsageError as exc:
         return error_line(COMMAND, str(exc), EXIT_USAGE)
     except KeyboardInterrupt:  # before the robot was reached: nothing to stop

@@ -1,0 +1,148 @@
+"""Ctrl-C typed at a real terminal during ``p3dx track`` / ``p3dx excite``: the terminal
+echoes ``^C`` after the live line; the line left on screen is the run's last state, with
+no ``^C`` glued to its end, and the summary follows on lines of their own (exit 130)."""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+import pty
+import select
+import struct
+import subprocess
+import sys
+import termios
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: ``python -m p3dx ARGV`` with the pty as its controlling terminal, so that a typed
+#: Ctrl-C is the line discipline's: the echo of "^C", then SIGINT to the process.
+_AS_TTY = (
+    "import fcntl, runpy, sys, termios; fcntl.ioctl(0, termios.TIOCSCTTY, 0); "
+    "sys.argv = ['p3dx', *sys.argv[1:]]; runpy.run_module('p3dx', run_name='__main__')"
+)
+
+
+class Terminal:
+    """A small VT100: printable text that wraps at the last column (the wrap is pending
+    until the next character, as in xterm), ``\r``, ``\n``, ``\b``, ESC [ K (erase to the
+    end of the line) and ESC [ A (cursor up); the rows as finally shown."""
+
+    def __init__(self, cols: int) -> None:
+        self.cols = cols
+        self.rows: list[list[str]] = [[" "] * cols]
+        self.row = self.col = 0
+        self.wrap_pending = False
+
+    def feed(self, text: str) -> None:
+        i = 0
+        while i < len(text):
+            ch = text[i]
+            if text.startswith("\x1b[K", i):
+                self.rows[self.row][self.col :] = [" "] * (self.cols - self.col)
+                i += 3
+                continue
+            if text.startswith("\x1b[A", i):
+                self.row = max(self.row - 1, 0)
+                self.wrap_pending = False
+                i += 3
+                continue
+            if ch == "\r":
+                self.col, self.wrap_pending = 0, False
+            elif ch == "\n":
+                self._down()
+                self.col, self.wrap_pending = 0, False  # the pty's ONLCR: \n is \r\n
+            elif ch == "\b":
+                self.col, self.wrap_pending = max(self.col - 1, 0), False
+            elif ch >= " ":
+                if self.wrap_pending:
+                    self._down()
+                    self.col, self.wrap_pending = 0, False
+                self.rows[self.row][self.col] = ch
+                if self.col == self.cols - 1:
+                    self.wrap_pending = True
+                else:
+                    self.col += 1
+            i += 1
+
+    def _down(self) -> None:
+        self.row += 1
+        if self.row == len(self.rows):
+            self.rows.append([" "] * self.cols)
+
+    @property
+    def lines(self) -> list[str]:
+        return ["".join(r).rstrip() for r in self.rows]
+
+
+def _ctrl_c_on_pty(argv: list[str], cwd: Path, after: str) -> tuple[int, Terminal, str]:
+    """Run, type Ctrl-C once ``after`` was written, read to the end."""
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    mode = termios.tcgetattr(slave)
+    mode[3] |= termios.ECHO | termios.ECHOCTL | termios.ISIG  # a terminal's defaults
+    termios.tcsetattr(slave, termios.TCSANOW, mode)
+    env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
+    env.update(PYTHONPATH=str(ROOT), TERM="xterm")
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _AS_TTY, *argv], cwd=cwd, env=env, stdin=slave, stdout=slave,
+        stderr=slave, close_fds=True, start_new_session=True,
+    )  # fmt: skip
+    os.close(slave)
+    chunks: list[bytes] = []
+    typed = False
+    try:
+        while True:
+            ready, _, _ = select.select([master], [], [], 120)
+            if not ready:
+                pytest.fail(f"p3dx {' '.join(argv)}: no output for 120 s")
+            try:
+                data = os.read(master, 65536)
+            except OSError as exc:  # EIO: every writer closed the pty
+                if exc.errno != errno.EIO:
+                    raise
+                break
+            if not data:
+                break
+            chunks.append(data)
+            if not typed and after in b"".join(chunks).decode("utf-8", "replace"):
+                os.write(master, b"\x03")
+                typed = True
+        code = proc.wait(timeout=60)
+    finally:
+        os.close(master)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    raw = b"".join(chunks).decode("utf-8", "replace")
+    screen = Terminal(80)
+    screen.feed(raw)
+    return code, screen, raw
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize(
+    ("argv", "ended"),
+    [
+        (["track", "--speed", "4", "--out", "r"], "eight/fuzzy: stopped"),
+        (["excite", "--speed", "4", "--duration", "60", "--out", "r"], "excite: stopped"),
+    ],
+    ids=["track", "excite"],
+)
+def test_ctrl_c_leaves_the_last_state_clean(tmp_path: Path, argv: list[str], ended: str) -> None:
+    code, screen, raw = _ctrl_c_on_pty(argv, tmp_path, after=" 13.0 V")  # the live line
+    assert code == 130, raw
+    assert "^C" in raw, raw  # the terminal did echo it
+    lines = screen.lines
+    at = next(i for i, ln in enumerate(lines) if ln.startswith(ended))
+    assert lines[at - 1].startswith("t ") and " 13.0 V" in lines[at - 1], lines
+    assert not any("^C" in ln for ln in lines), lines
+    assert any(ln == "p3dx track: interrupted (Ctrl-C)" or ln.endswith("interrupted (Ctrl-C)")
+               for ln in lines[at:]), lines  # fmt: skip
+    assert all(len(ln) <= 79 for ln in lines), lines
+    # the run folder is complete: the stop is in it
+    assert (tmp_path / "r" / "summary.json").is_file()
