@@ -787,6 +787,11 @@ class ControlLoop:
                 if attempt == 2:
                     return "interrupted twice while stopping"
             except Exception as exc:  # the link may be gone; report, do not mask the reason
+                if _named_like(exc, "LinkLostError"):  # the reason is the run's own already
+                    return (
+                        "link already lost (the client tried VEL 0 / RVEL 0 as it went; the "
+                        "robot's own watchdog stops it after 2 s without packets)"
+                    )
                 return f"{type(exc).__name__}: {exc}"
         return None  # pragma: no cover
 

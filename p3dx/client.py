@@ -112,6 +112,16 @@ _DEBUG = logging.DEBUG
 _HAS_POLL = hasattr(select, "poll")
 
 
+def _read_failure(exc: Exception) -> str:
+    """Why a read ended the link, without the port's name (the error adds it once): the
+    transport's "link closed by the other end (...)" as it is, anything else as a failed
+    read."""
+    text = str(exc)
+    if text.startswith("cannot read from ") and ": " in text:
+        text = text.split(": ", 1)[1]
+    return text if text.startswith("link ") else f"read failed: {text}"
+
+
 def _is_sip_type(ptype: int) -> bool:
     """ARIA counts any (type & 0xF0) == 0x30 as a SIP; only 0x32/0x33 decode as one."""
     return (ptype & 0xF0) == 0x30
@@ -592,7 +602,7 @@ class ArcosClient:
         if self._closed:
             raise NotConnectedError(f"{self.url}: client is closed")
         if self._link_lost is not None:
-            raise LinkLostError(f"{self.url}: link lost ({self._link_lost})")
+            raise LinkLostError(self._lost_text())
         self._write(packets)
 
     def _write(self, packets: Sequence[bytes]) -> None:
@@ -1032,7 +1042,7 @@ class ArcosClient:
                 raise NotConnectedError(f"{self.url}: client is closed")
             if self._link_lost is not None:
                 self._drop_gate(gate)
-                raise LinkLostError(f"{self.url}: link lost ({self._link_lost})")
+                raise LinkLostError(self._lost_text())
             latest = self._latest
             if latest is not None and latest.seq > after:
                 self._drop_gate(gate)
@@ -1070,7 +1080,7 @@ class ArcosClient:
 
     def _raise_if_lost(self) -> None:
         if self._link_lost is not None:
-            raise LinkLostError(f"{self.url}: link lost ({self._link_lost})")
+            raise LinkLostError(self._lost_text())
         if self._closed:
             raise NotConnectedError(f"{self.url}: client is closed")
 
@@ -1103,7 +1113,7 @@ class ArcosClient:
                     chunk = read(4096, wait)
                 except TransportError as exc:
                     if not self._stopping:
-                        self._declare_lost(f"I/O error: {exc}")
+                        self._declare_lost(_read_failure(exc))
                     return
                 now = mono()
                 late = now - prev - wait > pause_late
@@ -1394,6 +1404,13 @@ class ArcosClient:
             except IndexError:  # taken meanwhile
                 return
             gate.open()
+
+    def _lost_text(self) -> str:
+        """What a :class:`LinkLostError` says: the port and why, "link lost" said once."""
+        reason = self._link_lost or "closed"
+        if reason.startswith("link "):  # "link closed by the other end (...)"
+            return f"{self.url}: {reason}"
+        return f"{self.url}: link lost ({reason})"
 
     def _declare_lost(self, reason: str, *, locked: bool = False) -> None:
         """Mark the link lost, try to stop the robot, close the port, wake every waiter."""
