@@ -185,9 +185,16 @@ def load_run(run_dir: str | Path) -> RunData:
     )
 
 
+#: The true path is drawn only where it departs from the reported one by more than this (m):
+#: with the emulator's perfect odometry the two differ by the SIPs' millimetre rounding, and
+#: a dotted copy under the path would only add legend entries that cover the data.
+TRUE_PATH_MIN_M = 0.005
+
+
 def _true_poi(run: RunData) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
     """The point of interest's true path (log.csv's truth columns of a run on the built-in
-    emulator, odometry frame), or None for a robot's run."""
+    emulator, odometry frame), or None for a robot's run, or one whose true path stays
+    within :data:`TRUE_PATH_MIN_M` of the reported one."""
     cols = run.columns
     if not all(k in cols for k in ("x_true_m", "y_true_m", "psi_true_rad")):
         return None
@@ -195,7 +202,11 @@ def _true_poi(run: RunData) -> tuple[NDArray[np.float64], NDArray[np.float64]] |
     a = settings.get("a_m") if isinstance(settings, Mapping) else None
     a = float(a) if isinstance(a, int | float) else 0.15
     psi = cols["psi_true_rad"]
-    return cols["x_true_m"] + a * np.cos(psi), cols["y_true_m"] + a * np.sin(psi)
+    x, y = cols["x_true_m"] + a * np.cos(psi), cols["y_true_m"] + a * np.sin(psi)
+    apart = np.hypot(x - cols["xp_m"], y - cols["yp_m"])
+    if apart.size == 0 or not float(np.nanmax(apart)) > TRUE_PATH_MIN_M:
+        return None
+    return x, y
 
 
 class _Overlay(NamedTuple):
@@ -314,9 +325,15 @@ def _reference_moves(run: RunData) -> bool:
 
 
 def path_limits(runs: Sequence[RunData]) -> tuple[tuple[float, float], tuple[float, float]]:
-    """Limits of a path figure: every run's point of interest and every reference."""
+    """Limits of a path figure: every run's point of interest, every reference and the
+    robot's start pose (axle centre: a = 0.15 m behind the point of interest, outside a
+    positioning run's other data, where its marker and arrow would be cut off)."""
     xs = [r[k] for r in runs for k in ("xp_m", "xd_m")]
     ys = [r[k] for r in runs for k in ("yp_m", "yd_m")]
+    for r in runs:
+        if "x_m" in r.columns and "y_m" in r.columns:
+            xs.append(r["x_m"][:1])
+            ys.append(r["y_m"][:1])
     return fit_limits(xs, ys)
 
 
@@ -382,7 +399,9 @@ def _poi_start(style: FigureStyle) -> str:
     )
 
 
-def _path_axes(ax: Any, runs: Sequence[RunData], style: FigureStyle, legend: bool = True) -> None:
+def _path_axes(
+    ax: Any, runs: Sequence[RunData], style: FigureStyle, legend: bool = True, beside: bool = False
+) -> None:
     ax.set_xlabel(style.label("x"))
     ax.set_ylabel(style.label("y"))
     xlim, ylim = path_limits(runs)
@@ -390,8 +409,20 @@ def _path_axes(ax: Any, runs: Sequence[RunData], style: FigureStyle, legend: boo
     ax.set_ylim(*ylim)
     if equal_aspect(xlim, ylim):
         ax.set_aspect("equal", adjustable="box")
+        ax.locator_params(axis="x", nbins=6)  # a narrow axis: "-1.00-0.75-0.50" ran together
     ax.grid(True, alpha=0.3)
-    if legend:
+    if legend and beside and equal_aspect(xlim, ylim):
+        # outside the axes: inside, "best" still covers part of a figure eight (and its
+        # markers read as data), or the positioning run's target. Beside them on a screen
+        # figure, whose sides an equal-axes path leaves empty; below them in a journal
+        # column, which has no width to spare. The saved figure is fitted to what is drawn.
+        if style.name == "paper":
+            ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=2,
+                      borderaxespad=0.0, fontsize=_small(style))  # fmt: skip
+        else:
+            ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0,
+                      fontsize=_small(style))  # fmt: skip
+    elif legend:
         ax.legend(loc="best", fontsize=_small(style))
 
 
@@ -418,9 +449,21 @@ def _fig_path(fig: Any, overlay: _Overlay) -> None:
             if true_path is not None:  # on the built-in emulator: the truth beside odometry
                 ax.plot(*true_path, ":", color=colour, lw=1.2, label=f"{label}, true")
             _draw_start_poses(ax, runs, style)
-            # One legend (the law is in each panel's title) keeps the paths visible.
-            _path_axes(ax, runs, style, legend=i == 0)
+            _path_axes(ax, runs, style, legend=False)
             ax.set_title(f"({chr(ord('a') + i)}) {label}", fontsize=_medium(style))
+        # One legend (the law is in each panel's title), below the panels: inside one it
+        # covers that panel's path (the eight's crossing)
+        handles, names = [], []
+        for ax in axes:  # each law's line once, and the markers the panels share
+            for handle, name in zip(*ax.get_legend_handles_labels(), strict=True):
+                if name not in names:
+                    handles.append(handle)
+                    names.append(name)
+        first = [names.index(n) for n in labels if n in names]  # the laws, then the rest
+        order = first + [k for k in range(len(names)) if k not in first]
+        handles, names = [handles[k] for k in order], [names[k] for k in order]
+        fig.legend(handles, names, loc="outside lower center", ncols=min(len(names), 3),
+                   fontsize=_small(style))  # fmt: skip
         _set_title(fig, style, _title(runs, what, title), sup=True)
         return
     ax = fig.add_subplot()
@@ -443,7 +486,7 @@ def _fig_path(fig: Any, overlay: _Overlay) -> None:
         if true_path is not None:  # on the built-in emulator: the truth beside odometry
             ax.plot(*true_path, ":", color=colour, lw=1.2, label=f"{label}, true")
     _draw_start_poses(ax, runs, style)
-    _path_axes(ax, runs, style)
+    _path_axes(ax, runs, style, beside=True)
     _set_title(ax, style, _title(runs, what, title))
 
 
@@ -629,7 +672,9 @@ def plot_runs(
             _DRAW[kind](fig, _Overlay(data, labels, colours, title, st, panels))
             stem = (names or {}).get(kind, kind)
             path = out / f"{prefix}{stem}.{fmt}"
-            fig.savefig(path, format=fmt)
+            # a path figure is fitted to what is drawn, so the legend beside an equal-axes
+            # path is never cut off at the figure's edge (the others keep their size)
+            fig.savefig(path, format=fmt, bbox_inches="tight" if kind == "path" else None)
         written.append(path)
     return written
 
