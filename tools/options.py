@@ -200,7 +200,9 @@ def to_baud(value: object) -> int:
     """One of the ARCOS host rates (9600 ... 115200)."""
     n = to_int()(value)
     if n not in BAUD_RATES:
-        raise ValueError(f"expected one of {', '.join(map(str, BAUD_RATES))}, got {n}")
+        # worded to keep the whole list within an 80-column error line
+        *rest, last = map(str, BAUD_RATES)
+        raise ValueError(f"got {n}; use {', '.join(rest)} or {last}")
     return n
 
 
