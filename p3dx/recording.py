@@ -503,6 +503,9 @@ def read_capture(source: str | Path | IO[str]) -> Capture:
             records.append(_parse_record(obj, lineno))
         except (ValueError, UnicodeDecodeError) as exc:
             reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            if header is None and isinstance(exc, json.JSONDecodeError | UnicodeDecodeError):
+                # the first line is not even JSON: some other file (a log.csv, a bag, ...)
+                reason = "not a p3dx capture.jsonl (its first line is not JSON)"
             if header is not None and idx == last:
                 truncated = f"{name}:{lineno}: {reason}"
                 log.warning("capture last line unreadable, dropped: %s", truncated)
