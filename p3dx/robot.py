@@ -1798,7 +1798,8 @@ def connect(
                 if writer is not None:
                     writer.close()
                 raise
-            log.warning("%s closed the connection during the handshake: retrying once", url)
+            # INFO: if the retry works there is nothing to warn of; if not, its error says why
+            log.info("%s closed the connection during the handshake: retrying once", url)
             time.sleep(0.2)
             settings = dataclasses.replace(
                 settings, total_timeout_s=max(0.1, deadline - time.monotonic())

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import socket
 from pathlib import Path
 
 import pytest
@@ -29,3 +31,26 @@ def test_replaying_some_other_file_says_it_is_not_a_capture(tmp_path: Path) -> N
         line
         == f"p3dx replay: error: {other}:1: not a p3dx capture.jsonl (its first line is not JSON)"
     )
+
+
+@pytest.mark.e2e
+def test_a_second_client_is_told_why_in_one_line(tmp_path: Path) -> None:
+    """``p3dx track`` against a ``p3dx emulate --tcp`` that already serves a client: the
+    emulator's own reason survives the 80-column cut, and no retry warning precedes it."""
+    from test_emulator_cli import _start
+    from test_emulator_tcp import _open_session
+
+    emu, url = _start("--tcp", "127.0.0.1:0")
+    try:
+        port = int(url.rsplit(":", 1)[1])
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as first:
+            _open_session(first)
+            done = run_p3dx("track", "--port", f"127.0.0.1:{port}", "--out", str(tmp_path / "r"))
+    finally:
+        emu.kill()
+        emu.wait()
+    assert done.returncode == 1
+    line = one_line(done)  # one line: no "closed the connection ...: retrying once" first
+    assert line == f"p3dx track: {url}: refused: another client is connected", line
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())  # --out keeps it
+    assert summary["connected"] is False and summary["exit_code"] == 1

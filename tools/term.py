@@ -390,6 +390,11 @@ _FOR_CLI: tuple[tuple[str, str], ...] = (
     ("call enable_motors() again", "run the command again"),
     ("call enable_motors()", "run the command again"),
     ("enable_motors()", "enabling the motors"),
+    # the emulator's refusal of a second TCP client, short enough to survive the cut
+    (
+        "refused: another session is open (one client at a time)",
+        "refused: another client is connected",
+    ),
 )
 
 
