@@ -75,3 +75,71 @@ def test_piped_report_lines_stay_whole(excite_run: Path) -> None:
     lines = done.stdout.splitlines()
     assert any(ln.startswith("u equation:") and len(ln) > 100 for ln in lines), lines
     assert not any(ln.startswith("  ") and "autocorrelation" in ln for ln in lines), lines
+
+
+@pytest.mark.e2e
+def test_emulate_event_lines_wrap_at_spaces(tmp_path: Path) -> None:
+    """``p3dx emulate --tcp`` on an 80-column terminal refusing a second client: its event
+    line (88 columns) wraps at a space, "(one client at a time)" whole."""
+    import errno
+    import fcntl
+    import pty
+    import select
+    import signal
+    import socket
+    import struct
+    import subprocess
+    import sys
+    import termios
+
+    from test_emulator_tcp import _open_session
+    from test_terminal_width import ROOT
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
+    env.update(PYTHONPATH=str(ROOT), TERM="xterm")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "p3dx", "emulate", "--tcp", "127.0.0.1:0"], cwd=tmp_path,
+        env=env, stdin=slave, stdout=slave, stderr=slave, close_fds=True,
+    )  # fmt: skip
+    os.close(slave)
+    raw = b""
+
+    def read_until(needle: bytes) -> None:
+        nonlocal raw
+        while needle not in raw:
+            assert select.select([master], [], [], 30)[0], raw
+            try:
+                data = os.read(master, 65536)
+            except OSError as exc:
+                if exc.errno != errno.EIO:
+                    raise
+                return
+            if not data:
+                return
+            raw += data
+
+    try:
+        read_until(b"Ctrl-C to stop")
+        port = int(raw.split(b"socket://127.0.0.1:", 1)[1].split(b"\r", 1)[0])
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as first:
+            _open_session(first)
+            with socket.create_connection(("127.0.0.1", port), timeout=10) as second:
+                second.recv(256)
+            read_until(b"client at a time)")
+        proc.send_signal(signal.SIGINT)
+        read_until(b"\x00never")  # to the end
+        assert proc.wait(timeout=30) == 0
+    finally:
+        os.close(master)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    screen = Screen()
+    screen.feed(raw.decode("utf-8", "replace"))
+    text = raw.decode("utf-8", "replace")
+    _fits(screen, 80, text)
+    lines = [ln.rstrip() for ln in screen.lines]
+    at = next(i for i, ln in enumerate(lines) if "refused a second client" in ln)
+    assert lines[at + 1].startswith("  ") and "(one client at a time)" in lines[at + 1], lines

@@ -18,6 +18,7 @@ from types import FrameType
 from p3dx.errors import ConfigError, TransportError
 from tools.export import add_live_option, live_emulator
 from tools.options import WORLD_OPTIONS, add_options
+from tools.term import emit_folded
 
 
 def _epilog() -> str:
@@ -213,10 +214,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"p3dx emulate: error: {exc}", file=sys.stderr)
             return 1
         with handle, live_emulator(args, handle):
-            handle.on_event(
-                lambda text: print(
-                    f"{time.strftime('%H:%M:%S')} {text}", file=sys.stderr, flush=True
-                )
+            handle.on_event(  # on a terminal a long event wraps at a space, not mid-word
+                lambda text: emit_folded([f"{time.strftime('%H:%M:%S')} {text}"], sys.stderr)
             )
             print(handle.url, flush=True)
             odo = emulator.model.odometry_errors
