@@ -54,3 +54,14 @@ def test_a_second_client_is_told_why_in_one_line(tmp_path: Path) -> None:
     assert line == f"p3dx track: {url}: refused: another client is connected", line
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())  # --out keeps it
     assert summary["connected"] is False and summary["exit_code"] == 1
+
+
+def test_experiments_whose_runs_never_start_report_why(tmp_path: Path) -> None:
+    """Every run refused at the start (the e-stop held down): no cycle, so no IAE window;
+    one line says why (it was "internal error: TypeError: float() argument ...")."""
+    done = run_p3dx("experiments", "--faults", "estop=0-100", "--no-figures", "--out",
+                    str(tmp_path / "x"))  # fmt: skip
+    assert done.returncode == 1, done.stderr
+    line = one_line(done)
+    assert line.startswith("p3dx experiments: error: 6 of 6 runs failed: e-stop pressed"), line
+    assert (tmp_path / "x" / "table.csv").is_file()

@@ -221,7 +221,9 @@ def run_experiments(
         window: tuple[float, float] | None = None
         if s is not None:
             span = s.get("metric_window_s") or [None, None]
-            window = (float(span[0] if t1 is None else t1), float(span[1] if t2 is None else t2))
+            lo, hi = (span[0] if t1 is None else t1), (span[1] if t2 is None else t2)
+            # a run stopped before its first cycle (Ctrl-C at once) has no window
+            window = (float(lo), float(hi)) if lo is not None and hi is not None else None
         if (t1 is not None or t2 is not None) and s is not None and run_out is not None:
             from controller import runfolder
 
