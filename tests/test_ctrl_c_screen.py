@@ -146,3 +146,18 @@ def test_ctrl_c_leaves_the_last_state_clean(tmp_path: Path, argv: list[str], end
     assert all(len(ln) <= 79 for ln in lines), lines
     # the run folder is complete: the stop is in it
     assert (tmp_path / "r" / "summary.json").is_file()
+
+
+@pytest.mark.e2e
+def test_ctrl_c_in_experiments_is_exit_130_and_leaves_no_echo(tmp_path: Path) -> None:
+    """Typed as the first run starts (before its first cycle, often): exit 130 with the
+    interrupted line, no internal error, the progress line and its "^C" both gone."""
+    code, screen, raw = _ctrl_c_on_pty(
+        ["experiments", "--no-figures", "--out", "x"], tmp_path, after="[1/6]"
+    )
+    assert code == 130, raw
+    lines = screen.lines
+    assert "internal error" not in raw and "Traceback" not in raw, raw
+    assert any(ln.startswith("p3dx experiments: interrupted (the robot was stopped)")
+               for ln in lines), lines  # fmt: skip
+    assert not any("^C" in ln or ln.startswith("[1/6]") for ln in lines), lines

@@ -63,17 +63,25 @@ def run(args: argparse.Namespace) -> int:
         # the progress line is cleared, not left behind; each failed run's reason is said
         # once, at the end, not also as the loop's warning (-v shows those)
         with live(progress, keep=False), loop_logs_quiet(getattr(args, "verbose", 0)):
-            result = run_experiments(
-                values,
-                out,
-                figures=values["figures"],
-                progress=progress.update if progress.enabled else None,
-            )
+            try:
+                result = run_experiments(
+                    values,
+                    out,
+                    figures=values["figures"],
+                    progress=progress.update if progress.enabled else None,
+                )
+            except KeyboardInterrupt:
+                progress.cover_echo()  # the "^C" the terminal echoed, then the line is cleared
+                raise
     except UsageError as exc:
         return error_line(COMMAND, str(exc), EXIT_USAGE)
     except KeyboardInterrupt:
+        try:  # on a terminal, from column 0: over a "^C" echoed with no progress line drawn
+            start = "\r" if sys.stderr.isatty() else ""
+        except (AttributeError, ValueError):
+            start = ""
         print(
-            f"p3dx {COMMAND}: interrupted (the robot was stopped); runs so far in {out}/",
+            f"{start}p3dx {COMMAND}: interrupted (the robot was stopped); runs so far in {out}/",
             file=sys.stderr,
         )
         return EXIT_SIGINT

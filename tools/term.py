@@ -162,15 +162,16 @@ class StatusLine:
             text = text()
         line = text[:width] if isinstance(text, str) else fit(text, width)
         pad = max(min(self._shown, width) - len(line), 0)
+        # the state first: a Ctrl-C that lands in the write must still find the line to
+        # clear (or to cover the echo of)
+        self._shown = len(line)
+        self._col = len(line) + pad
+        self._drawn = given
         try:
             self._stream.write("\r" + line + " " * pad + erase)
             self._stream.flush()
         except (OSError, ValueError):
             self.enabled = False
-            return
-        self._shown = len(line)
-        self._col = len(line) + pad
-        self._drawn = given
 
     def clear(self) -> None:
         """Blank the line and put the cursor at its start (nothing is left behind)."""
