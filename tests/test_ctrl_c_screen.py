@@ -79,8 +79,12 @@ class Terminal:
         return ["".join(r).rstrip() for r in self.rows]
 
 
-def _ctrl_c_on_pty(argv: list[str], cwd: Path, after: str) -> tuple[int, Terminal, str]:
-    """Run, type Ctrl-C once ``after`` was written, read to the end."""
+def _ctrl_c_on_pty(
+    argv: list[str], cwd: Path, after: str, robot: int | None = None
+) -> tuple[int, Terminal, str]:
+    """Run, type Ctrl-C once ``after`` was written (or, with ``robot``, the master of the
+    pty the command connects to, once the command wrote its first byte there), read to
+    the end."""
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
     mode = termios.tcgetattr(slave)
@@ -97,9 +101,15 @@ def _ctrl_c_on_pty(argv: list[str], cwd: Path, after: str) -> tuple[int, Termina
     typed = False
     try:
         while True:
-            ready, _, _ = select.select([master], [], [], 120)
+            watch = [master] if typed or robot is None else [master, robot]
+            ready, _, _ = select.select(watch, [], [], 120)
             if not ready:
                 pytest.fail(f"p3dx {' '.join(argv)}: no output for 120 s")
+            if robot is not None and robot in ready and not typed:
+                os.read(robot, 4096)  # the client's SYNC0: it is connecting now
+                os.write(master, b"\x03")
+                typed = True
+                continue
             try:
                 data = os.read(master, 65536)
             except OSError as exc:  # EIO: every writer closed the pty
@@ -109,7 +119,7 @@ def _ctrl_c_on_pty(argv: list[str], cwd: Path, after: str) -> tuple[int, Termina
             if not data:
                 break
             chunks.append(data)
-            if not typed and after in b"".join(chunks).decode("utf-8", "replace"):
+            if robot is None and not typed and after in b"".join(chunks).decode("utf-8", "replace"):
                 os.write(master, b"\x03")
                 typed = True
         code = proc.wait(timeout=60)
@@ -161,3 +171,29 @@ def test_ctrl_c_in_experiments_is_exit_130_and_leaves_no_echo(tmp_path: Path) ->
     assert any(ln.startswith("p3dx experiments: interrupted (the robot was stopped)")
                for ln in lines), lines  # fmt: skip
     assert not any("^C" in ln or ln.startswith("[1/6]") for ln in lines), lines
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize(
+    ("command", "says"),
+    [("track", "p3dx track: interrupted (Ctrl-C) before the run started"),
+     ("info", "p3dx info: interrupted (Ctrl-C)")],
+)  # fmt: skip
+def test_ctrl_c_while_connecting_says_so_from_column_0(
+    tmp_path: Path, command: str, says: str
+) -> None:
+    """A robot that does not answer (the pty's other end stays silent): Ctrl-C during the
+    handshake is one line at column 0, not glued to the echoed "^C"."""
+    robot, far = pty.openpty()
+    try:
+        code, screen, raw = _ctrl_c_on_pty(
+            [command, "--port", os.ttyname(far)], tmp_path, after="", robot=robot
+        )
+    finally:
+        os.close(robot)
+        os.close(far)
+    assert code == 130, raw
+    assert "^C" in raw, raw
+    lines = [ln for ln in screen.lines if ln]
+    assert says in lines, lines
+    assert not any("^C" in ln for ln in lines), lines

@@ -380,11 +380,12 @@ def _run_command(args: argparse.Namespace) -> int:
 def _say(line: str) -> None:
     """One line on stderr, control characters escaped; a hung-up terminal is no error."""
     try:
-        from tools.term import emit
+        from tools.term import column_0, emit
     except KeyboardInterrupt:  # still starting: the plain line will do
         with contextlib.suppress(OSError, ValueError):
             print(line, file=sys.stderr)
         return
+    column_0(sys.stderr)  # over a "^C" the terminal echoed
     emit([line], sys.stderr)
 
 

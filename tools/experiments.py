@@ -33,7 +33,15 @@ from tools.jobs.session import (
     run_dir,
 )
 from tools.options import UsageError, add_options, experiments_options, resolve
-from tools.term import StatusLine, cli_message, emit_folded, error_line, live, loop_logs_quiet
+from tools.term import (
+    StatusLine,
+    cli_message,
+    column_0,
+    emit_folded,
+    error_line,
+    live,
+    loop_logs_quiet,
+)
 
 COMMAND = "experiments"
 
@@ -76,12 +84,9 @@ def run(args: argparse.Namespace) -> int:
     except UsageError as exc:
         return error_line(COMMAND, str(exc), EXIT_USAGE)
     except KeyboardInterrupt:
-        try:  # on a terminal, from column 0: over a "^C" echoed with no progress line drawn
-            start = "\r" if sys.stderr.isatty() else ""
-        except (AttributeError, ValueError):
-            start = ""
+        column_0(sys.stderr)  # over a "^C" echoed with no progress line drawn
         print(
-            f"{start}p3dx {COMMAND}: interrupted (the robot was stopped); runs so far in {out}/",
+            f"p3dx {COMMAND}: interrupted (the robot was stopped); runs so far in {out}/",
             file=sys.stderr,
         )
         return EXIT_SIGINT

@@ -701,6 +701,18 @@ def _cut_words(text: str, width: int, keep: int) -> str:
     return text
 
 
+def column_0(stream: IO[str] | None = None) -> None:
+    """On a terminal, put the cursor back at column 0 before a line of news: over the
+    ``^C`` a terminal echoed (or anything else left on the line), never after it. Where
+    the cursor is already there, as it is but after a Ctrl-C, nothing changes."""
+    out = sys.stderr if stream is None else stream
+    try:
+        if out.isatty():
+            out.write("\r")
+    except (AttributeError, ValueError, OSError):
+        pass
+
+
 def failed_run(
     command: str, message: str, args: object, *, cut: bool = False, builtin: bool = False
 ) -> None:
@@ -708,6 +720,7 @@ def failed_run(
     ``cut`` for a failed connect) and whole on a terminal (:func:`fold`: wrapped, never cut,
     because its tail says what to do)."""
     line = cli_message(message, args, cut=cut, builtin=builtin)
+    column_0(sys.stderr)
     emit(fold(f"p3dx {command}: {line}", sys.stderr), sys.stderr)
 
 
@@ -725,6 +738,7 @@ def error_line(command: str, message: str, code: int = EXIT_USAGE, width: int = 
     except (AttributeError, ValueError):
         tty = False
     line = usage_line(prefix, text, width) if tty else prefix + text
+    column_0(sys.stderr)
     emit([line], sys.stderr)
     return code
 
@@ -780,6 +794,7 @@ __all__ = [
     "RawKeys",
     "StatusLine",
     "cli_message",
+    "column_0",
     "emit",
     "emit_folded",
     "error_line",
