@@ -865,6 +865,10 @@ def read_summary(path: str | Path) -> dict[str, Any] | None:
         raise RunFolderError(str(exc)) from None
     except OSError as exc:
         raise RunFolderError(f"{p}: unreadable: {exc.strerror or exc}") from None
+    except json.JSONDecodeError as exc:  # a damaged file, not json's own jargon
+        raise RunFolderError(
+            f"{p}: unreadable: not valid JSON at line {exc.lineno}, column {exc.colno}"
+        ) from None
     except (ValueError, RecursionError) as exc:
         raise RunFolderError(f"{p}: unreadable: {' '.join(str(exc).split())}") from None
     if not isinstance(data, dict):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import socket
 from pathlib import Path
 
@@ -65,3 +66,36 @@ def test_experiments_whose_runs_never_start_report_why(tmp_path: Path) -> None:
     line = one_line(done)
     assert line.startswith("p3dx experiments: error: 6 of 6 runs failed: e-stop pressed"), line
     assert (tmp_path / "x" / "table.csv").is_file()
+
+
+@pytest.fixture(scope="module")
+def line_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("hints") / "run"
+    done = run_p3dx("track", "--lockstep", "--trajectory", "line", "--duration", "8",
+                    "--out", str(d))  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    return d
+
+
+def test_a_damaged_log_is_named_once(line_run: Path, tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    run = tmp_path / "run"
+    shutil.copytree(line_run, run)
+    rows = (run / "log.csv").read_bytes().split(b"\n")
+    rows[50] = b"1,2,abc,\xff"
+    (run / "log.csv").write_bytes(b"\n".join(rows))
+    line = one_line(run_p3dx("plot", str(run), "--out", str(tmp_path / "f")))
+    log = run / "log.csv"
+    assert line.startswith(f"p3dx plot: error: {log}:51: bad log line"), line
+    assert line.count(str(log)) == 1, line
+
+
+def test_a_damaged_summary_says_where_not_jsons_jargon(line_run: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(line_run, run)
+    (run / "summary.json").write_text('{"p3dx_summary": 1,\n  bad\n')
+    done = run_p3dx("replay", str(run), "--against-law")
+    assert done.returncode == 1
+    line = one_line(done)
+    summary = run / "summary.json"
+    assert line == f"p3dx replay: error: {summary}: unreadable: not valid JSON at line 2, column 3"

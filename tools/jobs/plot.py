@@ -160,7 +160,10 @@ def load_run(run_dir: str | Path) -> RunData:
     except FileNotFoundError:
         raise RunDataError(f"{log_path}: no such run log (give a run directory)") from None
     except (OSError, ValueError) as exc:
-        raise RunDataError(f"{log_path}: {exc}") from None
+        text = str(exc)  # the reader's messages mostly name the file (and line) already
+        raise RunDataError(
+            text if text.startswith(str(log_path)) else f"{log_path}: {text}"
+        ) from None
     missing = [c for c in ("t_s", "xp_m", "yp_m", "xd_m", "yd_m", "ex_m", "e_m",
                            "vpx_m_s", "vpy_m_s") if c not in data.columns]  # fmt: skip
     if missing and "e_m" not in data.columns and "u_cmd_m_s" in data.columns:
