@@ -197,3 +197,32 @@ def test_ctrl_c_while_connecting_says_so_from_column_0(
     lines = [ln for ln in screen.lines if ln]
     assert says in lines, lines
     assert not any("^C" in ln for ln in lines), lines
+
+
+@pytest.mark.parametrize("presses", [1, 3])
+@pytest.mark.parametrize("length", [40, 77, 78, 79])
+def test_cover_echo_on_an_80_column_terminal(presses: int, length: int) -> None:
+    """What the terminal shows after a live line of ``length`` columns, the echo of
+    ``presses`` Ctrl-C ("^C" each, wrapping at the last column), then cover_echo and the
+    newline of close(): the line alone, nothing of the echo, on its own row."""
+    import io
+
+    from tools.term import StatusLine
+
+    out = io.StringIO()
+    line = StatusLine(out, enabled=True, width=79, min_interval_s=0.0)
+    text = "t " + "x" * (length - 2)
+    line.update(text)
+    screen = Terminal(80)
+    screen.feed(out.getvalue())
+    screen.feed("^C" * presses)  # the terminal's echo, at the cursor
+    out.seek(0)
+    out.truncate()
+    line.cover_echo()
+    line.close()
+    screen.feed(out.getvalue())
+    shown = [ln for ln in screen.lines if ln]
+    if presses == 1 or length + 2 * presses <= 80:
+        assert shown == [text], shown
+    else:  # echoes that wrapped more than once are beyond reach: the line is still whole
+        assert text in shown, shown

@@ -201,8 +201,8 @@ class StatusLine:
             return
         width = self.width
         col = self._col  # where the echo began: two columns, "^C"
-        if col + 2 <= width:  # inside the line: spaces cover it
-            self._shown = col + 2
+        if col + 2 <= width:  # inside the line: spaces to its end cover it (and more ^C)
+            self._shown = width
             self._draw(self._text)
             return
         # it reached the terminal's last column ("C" there), or wrapped onto the next line
