@@ -32,6 +32,10 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, list[Path]]:
 
 
 def _path_figure(dirs: list[Path], style: str = "screen", panels: bool = False) -> object:
+    return _figure(dirs, "path", style, panels)
+
+
+def _figure(dirs: list[Path], kind: str, style: str = "screen", panels: bool = False) -> object:
     from matplotlib.figure import Figure
 
     data = [plot.load_run(d) for d in dirs]
@@ -41,7 +45,7 @@ def _path_figure(dirs: list[Path], style: str = "screen", panels: bool = False) 
     with rc_context(dict(st.rc)):
         fig = Figure(figsize=(7.0, 5.0), layout="constrained")
         overlay = plot._Overlay(data, plot._labels(data), plot._colours(data), "t", st, panels)
-        plot._DRAW["path"](fig, overlay)
+        plot._DRAW[kind](fig, overlay)
         fig.canvas.draw()  # type: ignore[no-untyped-call]
     return fig
 
@@ -101,3 +105,34 @@ def test_the_saved_path_figure_holds_its_legend(
     path, speed = (mpimg.imread(p) for p in written)
     assert speed.shape[1] == 350 and speed.shape[0] == 250
     assert path.shape[1] > 350, path.shape
+
+
+def _over_a_line(ax: object, box: object) -> bool:
+    """Any drawn vertex of ``ax``'s lines (a reference line: any point along it) inside
+    ``box`` (display coordinates)."""
+    import numpy as np
+
+    for line in ax.get_lines():  # type: ignore[attr-defined]
+        xy = line.get_transform().transform(line.get_xydata())
+        if len(xy) == 2:
+            xy = xy[0] + np.linspace(0, 1, 200)[:, None] * (xy[1] - xy[0])
+        x, y = xy[:, 0], xy[:, 1]
+        if np.any((x > box.x0) & (x < box.x1) & (y > box.y0) & (y < box.y1)):  # type: ignore[attr-defined]
+            return True
+    return False
+
+
+@pytest.mark.parametrize("kind", ["speed", "error", "vx_ex"])
+@pytest.mark.parametrize("traj", ["positioning", "eight"])
+@pytest.mark.parametrize("style", ["screen", "paper"])
+def test_time_series_legends_leave_the_lines_visible(
+    runs: dict[str, list[Path]], kind: str, traj: str, style: str
+) -> None:
+    """The eight's speed dips under every corner "best" can choose: its legend goes below
+    the axes; where a corner is free (the positioning run) it stays inside."""
+    fig = _figure(runs[traj], kind, style)
+    legends = [ax.get_legend() for ax in fig.axes if ax.get_legend()] + list(fig.legends)  # type: ignore[attr-defined]
+    assert len(legends) == 1
+    box = legends[0].get_window_extent()
+    for ax in fig.axes:  # type: ignore[attr-defined]
+        assert not _over_a_line(ax, box), (kind, traj, style)

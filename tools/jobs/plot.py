@@ -26,6 +26,7 @@ Without matplotlib :class:`PlotUnavailable` names ``pip install "p3dx[plot]"``.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -493,6 +494,40 @@ def _fig_path(fig: Any, overlay: _Overlay) -> None:
     _set_title(ax, style, _title(runs, what, title))
 
 
+def _covers_data(ax: Any, legend: Any) -> bool:
+    """Whether ``legend`` (drawn) lies over any of ``ax``'s lines (their vertices, and
+    points along each segment, in display coordinates)."""
+    box = legend.get_window_extent()
+    for line in ax.get_lines():
+        xy = np.asarray(line.get_transform().transform(line.get_xydata()), dtype=np.float64)
+        if len(xy) < 2:
+            continue
+        if len(xy) < 64:  # a reference line (axhline: two points): along its length too
+            k = np.linspace(0.0, 1.0, 64)[:, None]
+            xy = np.concatenate([a + k * (b - a) for a, b in itertools.pairwise(xy)])
+        inside = (
+            (xy[:, 0] > box.x0) & (xy[:, 0] < box.x1) & (xy[:, 1] > box.y0) & (xy[:, 1] < box.y1)
+        )
+        if bool(np.any(inside)):
+            return True
+    return False
+
+
+def _legend_off_data(fig: Any, ax: Any, style: FigureStyle) -> None:
+    """Move ``ax``'s "best" legend below the axes, as a figure legend, when even the best
+    place inside covers a line (the speed of a figure eight dips under every corner)."""
+    legend = ax.get_legend()
+    if legend is None:
+        return
+    fig.canvas.draw()  # where "best" put it, with the layout done
+    if not _covers_data(ax, legend):
+        return
+    handles, names = ax.get_legend_handles_labels()
+    legend.remove()
+    ncols = 1 if style.name == "paper" else 2  # a journal column has no width to spare
+    fig.legend(handles, names, loc="outside lower center", ncols=ncols, fontsize=_small(style))
+
+
 def _fig_speed(fig: Any, overlay: _Overlay) -> None:
     runs, labels, colours, title, style, _ = overlay
     ax = fig.add_subplot()
@@ -528,6 +563,7 @@ def _fig_speed(fig: Any, overlay: _Overlay) -> None:
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=_small(style))
     _set_title(ax, style, _title(runs, "speed of the point of interest", title))
+    _legend_off_data(fig, ax, style)
 
 
 def _detail_limit(runs: Sequence[RunData]) -> float | None:
@@ -575,6 +611,7 @@ def _fig_error(fig: Any, overlay: _Overlay) -> None:
         axes[1].set_ylim(0.0, detail)
     axes[0].legend(loc="best", fontsize=_small(style))
     _set_title(fig, style, _title(runs, "magnitude of the tracking error", title), sup=True)
+    _legend_off_data(fig, axes[0], style)
 
 
 def _fig_vx_ex(fig: Any, overlay: _Overlay) -> None:
@@ -606,6 +643,7 @@ def _fig_vx_ex(fig: Any, overlay: _Overlay) -> None:
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=_small(style))
     _set_title(ax, style, _title(runs, "x velocity versus x error", title))
+    _legend_off_data(fig, ax, style)
 
 
 _DRAW: dict[str, Callable[[Any, _Overlay], None]] = {
