@@ -25,15 +25,16 @@ def pytest_cmdline_main(config: pytest.Config) -> None:
     """Default to ``-n 2`` (README's ``python -m pytest -q`` stays the one command).
 
     Runs before xdist's own hook, which turns ``numprocesses`` into workers. Not in a
-    worker, not with ``--pdb`` or ``--collect-only``, not when ``-n``/``--dist``/``--tx``
-    were given, and not without xdist (``-p no:xdist``, or a venv without the extra).
+    worker, not with ``--pdb``, ``-s`` (a worker's output would not reach the terminal) or
+    ``--collect-only``, not when ``-n``/``--dist``/``--tx`` were given, and not without
+    xdist (``-p no:xdist``, or a venv without the extra).
     """
     import os
 
     if not config.pluginmanager.hasplugin("xdist") or os.environ.get("PYTEST_XDIST_WORKER"):
         return
     opt = config.option
-    if hasattr(config, "workerinput") or opt.usepdb or opt.collectonly:
+    if hasattr(config, "workerinput") or opt.usepdb or opt.collectonly or opt.capture == "no":
         return
     if opt.numprocesses is None and opt.dist == "no" and not opt.tx:
         opt.numprocesses = WORKERS
