@@ -222,14 +222,15 @@ def run(args: argparse.Namespace) -> int:
             extras = (f"{odo.name} odometry, " if odo else "") + (
                 f"{emulator.world.name}, " if emulator.world else ""
             )
-            # the URL is the line above (stdout); this one fits a terminal without it
-            print(
+            # the URL is the line above (stdout); this one fits a terminal without it. One
+            # write with its newline: print() writes the end apart, and an event line of a
+            # client that connects at once would land between the two ("...to stop19:00").
+            sys.stderr.write(
                 f"p3dx emulate: {emulator.name}, {emulator.model.dynamics.name} dynamics, "
                 f"{extras}{clock if isinstance(clock, str) else f'{clock:g}x'} clock; "
-                "Ctrl-C to stop",
-                file=sys.stderr,
-                flush=True,
+                "Ctrl-C to stop\n"
             )
+            sys.stderr.flush()
             serving[0] = not received
             try:
                 while serving[0]:
