@@ -5,10 +5,11 @@ from __future__ import annotations
 import json
 import shutil
 import socket
+import subprocess
 from pathlib import Path
 
 import pytest
-from testkit import one_line, run_p3dx
+from testkit import one_line, p3dx_argv, run_p3dx
 
 
 @pytest.mark.parametrize("command", ["track", "info", "teleop", "excite"])
@@ -99,3 +100,29 @@ def test_a_damaged_summary_says_where_not_jsons_jargon(line_run: Path, tmp_path:
     line = one_line(done)
     summary = run / "summary.json"
     assert line == f"p3dx replay: error: {summary}: unreadable: not valid JSON at line 2, column 3"
+
+
+@pytest.mark.parametrize(
+    ("port", "says"),
+    [
+        ("8101", "--port: a TCP port? give HOST:PORT, e.g. localhost:8101"),
+        (":8101", "--port: a TCP port? give HOST:PORT, e.g. localhost:8101"),
+        ("localhost", "--port: a host? give HOST:PORT, e.g. localhost:8101"),
+        ("192.168.1.10", "--port: a host? give HOST:PORT, e.g. 192.168.1.10:8101"),
+        ("ttyUSB0", "--port: a device? give its path, /dev/ttyUSB0"),
+    ],
+)
+def test_a_port_that_cannot_be_a_device_says_what_was_meant(port: str, says: str) -> None:
+    """MobileSim's bare 8101, a bare host, a device name without /dev/: a usage error
+    (exit 2) that says the form to give, at once (nothing is opened)."""
+    done = run_p3dx("track", "--port", port)
+    assert done.returncode == 2
+    line = one_line(done)
+    assert line == f"p3dx track: error: {says}" and len(line) <= 80, line
+
+
+def test_a_port_name_that_is_a_file_here_is_still_opened(tmp_path: Path) -> None:
+    (tmp_path / "ttyFAKE").write_text("")  # a relative path that exists: not guessed at
+    done = subprocess.run([*p3dx_argv(), "track", "--port", "ttyFAKE"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 1 and "ttyFAKE" in one_line(done), done.stderr

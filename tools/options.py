@@ -179,6 +179,22 @@ def port_url(text: str) -> str:
     return text
 
 
+def _port_guess(text: str) -> str | None:
+    """What a port that cannot be a device path most likely meant (MobileSim's bare 8101,
+    a bare host, a device name without /dev/), or None."""
+    import os
+
+    if "/" in text or os.path.exists(text):
+        return None
+    if re.fullmatch(r":?\d{1,5}", text):
+        return f"a TCP port? give HOST:PORT, e.g. localhost:{text.lstrip(':')}"
+    if re.fullmatch(r"localhost|\d{1,3}(\.\d{1,3}){3}|[A-Za-z0-9-]+(\.[A-Za-z0-9-]+)+", text):
+        return f"a host? give HOST:PORT, e.g. {text}:8101"
+    if re.fullmatch(r"(tty|cu\.)\S+", text):
+        return f"a device? give its path, /dev/{text}"
+    return None
+
+
 def to_port(value: object) -> str | None:
     """A robot port: a device path, ``HOST:PORT``, ``tcp://``/``socket://HOST:PORT``, an
     ``rfc2217://`` URL, or ``emulator`` (``None``: the built-in emulator)."""
@@ -188,6 +204,9 @@ def to_port(value: object) -> str | None:
     text = to_str(value)
     if text.lower() == EMULATOR_PORT:
         return None
+    guess = _port_guess(text)
+    if guess is not None:
+        raise ValueError(f"{text!r} is not a port name: {guess}")
     url = port_url(text)
     try:
         check_url(url)
