@@ -143,3 +143,36 @@ def test_emulate_event_lines_wrap_at_spaces(tmp_path: Path) -> None:
     lines = [ln.rstrip() for ln in screen.lines]
     at = next(i for i, ln in enumerate(lines) if "refused a second client" in ln)
     assert lines[at + 1].startswith("  ") and "(one client at a time)" in lines[at + 1], lines
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["track", "--trajectroy", "line"],
+        ["track", "--baud", "12345"],
+        ["track", "--lockstep", "--a1", "99"],
+    ],
+    ids=["unknown-option", "bad-value", "after-parsing"],
+)
+def test_a_usage_error_wraps_at_spaces_on_a_narrow_terminal(
+    tmp_path: Path, argv: list[str]
+) -> None:
+    """At 40 columns the (80-column) usage error is wrapped at spaces, words whole; at 80
+    it stays one line (test_terminal_width)."""
+    piped = run_p3dx(*argv)
+    assert piped.returncode == 2
+    code, screen, raw = run_on_pty(argv, tmp_path, cols=40)
+    assert code == 2, raw
+    _fits(screen, 40, raw)
+    wrapped = " ".join(ln.strip() for ln in screen.lines if ln.strip())
+    line = usage_line_at_80(piped.stderr.strip())
+    assert wrapped == line, (wrapped, line)
+
+
+def usage_line_at_80(text: str) -> str:
+    """The one line an 80-column terminal shows for ``text``."""
+    from tools.term import usage_line
+
+    prefix, _, message = text.partition(": error: ")
+    return usage_line(prefix + ": error: ", message)

@@ -106,10 +106,12 @@ class _Parser(argparse.ArgumentParser):
     options are refused by the subcommand itself (``p3dx track: error: ...``) with a hint."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        from tools.term import usage_line
+        from tools.term import narrow_fold, usage_line
 
-        # one line of at most 80 columns: an 80-column terminal never wraps it
-        self.exit(2, usage_line(f"{self.prog}: error: ", message) + "\n")
+        # one line of at most 80 columns: an 80-column terminal never wraps it (a narrower
+        # one shows it wrapped at spaces)
+        line = usage_line(f"{self.prog}: error: ", message)
+        self.exit(2, "\n".join(narrow_fold(line, sys.stderr)) + "\n")
 
     def parse_known_args(self, args=None, namespace=None):  # type: ignore[no-untyped-def,override]
         ns, extras = super().parse_known_args(args, namespace)

@@ -701,6 +701,20 @@ def _cut_words(text: str, width: int, keep: int) -> str:
     return text
 
 
+def narrow_fold(line: str, stream: IO[str] | None = None) -> list[str]:
+    """``line`` (a usage error, at most 80 columns) as a terminal narrower than it shows it
+    whole: wrapped at spaces, the rest indented, instead of broken mid-word at the edge;
+    on an 80-column terminal, and to a file or a pipe, the one line as it is."""
+    out = sys.stderr if stream is None else stream
+    try:
+        tty = out.isatty()
+    except (AttributeError, ValueError):
+        tty = False
+    if not tty or len(line) <= terminal_width(out):
+        return [line]
+    return wrap(line, max(terminal_width(out) - 1, 20))
+
+
 def column_0(stream: IO[str] | None = None) -> None:
     """On a terminal, put the cursor back at column 0 before a line of news: over the
     ``^C`` a terminal echoed (or anything else left on the line), never after it. Where
@@ -739,7 +753,7 @@ def error_line(command: str, message: str, code: int = EXIT_USAGE, width: int = 
         tty = False
     line = usage_line(prefix, text, width) if tty else prefix + text
     column_0(sys.stderr)
-    emit([line], sys.stderr)
+    emit(narrow_fold(line, sys.stderr), sys.stderr)
     return code
 
 
@@ -803,6 +817,7 @@ __all__ = [
     "fold",
     "live",
     "loop_logs_quiet",
+    "narrow_fold",
     "printable",
     "shorten",
     "terminal_width",
