@@ -126,3 +126,17 @@ def test_a_port_name_that_is_a_file_here_is_still_opened(tmp_path: Path) -> None
     done = subprocess.run([*p3dx_argv(), "track", "--port", "ttyFAKE"], cwd=tmp_path,
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert done.returncode == 1 and "ttyFAKE" in one_line(done), done.stderr
+
+
+@pytest.mark.e2e
+def test_a_tcp_port_in_use_says_so_plainly() -> None:
+    """Two ``p3dx emulate --tcp`` on one port: the second says the port is taken and what
+    to do, without socket's "(while attempting to bind on address ...)"."""
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        done = run_p3dx("emulate", "--tcp", f"127.0.0.1:{port}", timeout=60)
+    assert done.returncode == 1
+    line = one_line(done)
+    assert line == (f"p3dx emulate: error: cannot listen on 127.0.0.1:{port}: Address already "
+                    "in use (another emulator or MobileSim?); try another port: "
+                    f"127.0.0.1:{port + 1}"), line  # fmt: skip

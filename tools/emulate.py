@@ -211,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
                     handshake_timeout_s=args.handshake_timeout or None,
                 )
         except (TransportError, ConfigError) as exc:
-            print(f"p3dx emulate: error: {exc}", file=sys.stderr)
+            emit_folded([f"p3dx emulate: error: {exc}"], sys.stderr)  # wrapped at spaces
             return 1
         with handle, live_emulator(args, handle):
             handle.on_event(  # on a terminal a long event wraps at a space, not mid-word

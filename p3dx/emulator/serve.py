@@ -1009,7 +1009,12 @@ def serve_tcp(
     try:
         listener = socket.create_server((host, port), reuse_port=False, backlog=4)
     except OSError as exc:
-        raise TransportError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
+        # os.strerror: create_server's strerror adds "(while attempting to bind on ...)"
+        reason = os.strerror(exc.errno) if exc.errno else str(exc)
+        if exc.errno == errno.EADDRINUSE:
+            other = port + 1 if port < 65535 else 0
+            reason += f" (another emulator or MobileSim?); try another port: {host}:{other}"
+        raise TransportError(f"cannot listen on {host}:{port}: {reason}") from exc
     listener.setblocking(False)
     bound = listener.getsockname()
     address = (str(bound[0]), int(bound[1]))
