@@ -19,6 +19,10 @@ One item per line, keyword first, numbers separated by spaces (or commas). Any n
 items; ``room`` may appear more than once (e.g. nested rooms). A robot outside a room sees
 its outer walls. Errors name the file and line and raise
 :class:`~p3dx.errors.ConfigError`.
+
+An ARIA / MobileSim map (first line ``2D-Map``, ``2D-Map-Ex``, ...) is read too: the lines of
+its ``LINES`` section (x0 y0 x1 y1 in mm) are the walls; its scan points and cairns are
+not used (the start pose is the emulator's, ``--pose``).
 """
 
 from __future__ import annotations
@@ -79,14 +83,45 @@ def _rect(x0: float, y0: float, x1: float, y1: float) -> tuple[Segment, ...]:
     return ((x0, y0, x1, y0), (x1, y0, x1, y1), (x1, y1, x0, y1), (x0, y1, x0, y0))
 
 
+def _parse_aria_map(lines: list[str], name: str) -> World:
+    """An ARIA / MobileSim map (``2D-Map`` header): its ``LINES`` section, x0 y0 x1 y1 in
+    mm, becomes the walls; the rest (header, cairns, the scan points under ``DATA``) is
+    not needed for a one-ray sonar and is skipped. The start pose stays ``--pose``'s."""
+    walls: list[Segment] = []
+    section = ""
+    for lineno, raw in enumerate(lines, 1):
+        line = raw.strip()
+        if line in ("LINES", "DATA") or line.endswith("_DATA"):
+            section = line
+            continue
+        if section != "LINES" or not line:
+            continue
+        try:
+            nums = [float(v) / 1000.0 for v in line.split()]
+        except ValueError:
+            raise ConfigError(f"map {name} line {lineno}: LINES takes x0 y0 x1 y1 in mm") from None
+        if len(nums) != 4 or not all(math.isfinite(v) for v in nums):
+            raise ConfigError(f"map {name} line {lineno}: LINES takes x0 y0 x1 y1 in mm")
+        if (nums[0], nums[1]) != (nums[2], nums[3]):  # a zero-length line echoes nothing
+            walls.append((nums[0], nums[1], nums[2], nums[3]))
+    if section == "" and not walls:
+        raise ConfigError(f"map {name}: an ARIA map with no LINES section (no walls)")
+    return World(tuple(walls), name=name)
+
+
 def parse_map(text: str, name: str = "<map>") -> World:
-    """A :class:`World` from map text (format in the module doc).
+    """A :class:`World` from map text (format in the module doc), or from an ARIA /
+    MobileSim ``.map`` (first line ``2D-Map...``: its LINES, mm, are the walls).
 
     Raises:
         ConfigError: one line naming ``name`` and the line number.
     """
+    lines = text.splitlines()
+    first = next((ln.strip() for ln in lines if ln.strip()), "")
+    if first.startswith("2D-Map"):
+        return _parse_aria_map(lines, name)
     walls: list[Segment] = []
-    for lineno, raw in enumerate(text.splitlines(), 1):
+    for lineno, raw in enumerate(lines, 1):
         line = raw.split("#", 1)[0].replace(",", " ").split()
         if not line:
             continue
