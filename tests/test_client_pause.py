@@ -12,7 +12,7 @@ import signal
 import textwrap
 import time
 
-from testkit import PtyRobot, python
+from testkit import PtyRobot, python, wait_for
 
 from p3dx.protocol import Command, Identity, decode_command, encode_identity
 
@@ -29,6 +29,12 @@ _CLIENT = textwrap.dedent("""
 """)
 
 
+def _stopped(pid: int) -> bool:
+    """The process is stopped (state T in /proc/PID/stat): it can write nothing more."""
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().rsplit(")", 1)[1].split()[0] in ("T", "t")
+
+
 def test_first_packet_after_a_long_pause_is_the_stop() -> None:
     robot = PtyRobot(encode_identity(Identity("r", "Pioneer", "p3dx-sh")))
     proc = python(_CLIENT, robot.path)
@@ -38,7 +44,8 @@ def test_first_packet_after_a_long_pause_is_the_stop() -> None:
         for _ in range(3):
             time.sleep(0.7)  # at least one keep-alive PULSE between pauses
             os.kill(proc.pid, signal.SIGSTOP)
-            time.sleep(0.2)  # whatever was written before the stop has been read by now
+            assert wait_for(lambda: _stopped(proc.pid)), "SIGSTOP did not stop the client"
+            assert robot.settle(), "the robot did not read what was written before the stop"
             n = robot.count()
             time.sleep(1.0)  # paused for 1.2 s > keepalive_s (0.5 s), SIPs pile up
             assert robot.count() == n, "a stopped process wrote"

@@ -7,11 +7,14 @@ one copy of what two or more files had written out alike.
 
 from __future__ import annotations
 
+import array
 import contextlib
+import fcntl
 import os
 import select
 import subprocess
 import sys
+import termios
 import threading
 import time
 from collections.abc import Callable
@@ -46,6 +49,7 @@ class PtyPeer:
         self.received: list[bytes] = []
         self.lock = threading.Lock()
         self._stop = threading.Event()
+        self._loops = 0  # reader loop passes: each handles all it read before the next
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def start(self) -> None:
@@ -66,6 +70,7 @@ class PtyPeer:
                         self.received.append(pkt)
                     self.handle(pkt)
             self.tick()
+            self._loops += 1
 
     def handle(self, pkt: bytes) -> None:
         """Answer one packet the client sent (default: say nothing)."""
@@ -87,6 +92,21 @@ class PtyPeer:
         """The client's packets from the ``n``-th on."""
         with self.lock:
             return self.received[n:]
+
+    def settle(self, timeout_s: float = 10.0) -> bool:
+        """Wait until every byte written to the pty so far has been read and its packets kept
+        (nothing unread on the master, then two whole reader passes): for a client that can
+        no longer write (stopped, exited), :meth:`count` is then final. False on timeout."""
+
+        def unread() -> int:
+            buf = array.array("i", [0])
+            fcntl.ioctl(self.master, termios.FIONREAD, buf, True)
+            return buf[0]
+
+        if not wait_for(lambda: unread() == 0, timeout_s):
+            return False
+        seen = self._loops
+        return wait_for(lambda: self._loops >= seen + 2, timeout_s)
 
     def close(self) -> None:
         self._stop.set()
