@@ -28,6 +28,7 @@ def _epilog() -> str:
 
 examples:
   p3dx emulate                               a pty; its path is the first line
+  p3dx emulate --link /tmp/robot             and a fixed name for it
   p3dx emulate --tcp :8101 --lockstep        then: --port localhost:8101
   p3dx emulate --faults estop=5-8 --room 6x4"""
 
@@ -119,7 +120,44 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="TCP: close a connection with no session open after S wall "
         "seconds (default 5; 0 = never)",
     )
+    parser.add_argument(
+        "--link",
+        metavar="PATH",
+        default=None,
+        help="pty: also a symlink PATH to it, a fixed name for a client's port setting (a "
+        "ROS launch file, ARIA's -rp); removed at exit",
+    )
     add_live_option(parser)
+
+
+def _check_link(path: str) -> None:
+    """Refuse a --link PATH that is a file or the live link of another emulator."""
+    import os
+
+    if os.path.islink(path):
+        if os.path.exists(path):  # it resolves: another emulator's pty, perhaps
+            raise ConfigError(f"--link: {path} points to {os.readlink(path)}, which is in use")
+    elif os.path.lexists(path):
+        raise ConfigError(f"--link: {path} exists and is not a symlink")
+
+
+def _make_link(path: str, target: str) -> None:
+    """``path`` -> ``target``, replacing a dangling symlink left by an earlier run."""
+    import os
+
+    tmp = f"{path}.{os.getpid()}.tmp"
+    os.symlink(target, tmp)
+    os.replace(tmp, path)
+
+
+def _drop_link(path: str, target: str) -> None:
+    """Remove ``path`` if it still points to ``target`` (ours; never someone else's)."""
+    import contextlib
+    import os
+
+    with contextlib.suppress(OSError):
+        if os.readlink(path) == target:
+            os.unlink(path)
 
 
 def _address(text: str) -> tuple[str, int]:
@@ -178,6 +216,10 @@ def run(args: argparse.Namespace) -> int:
             else ("real" if args.speed in (None, 1.0) else float(args.speed))
         )
         address = _address(args.tcp) if args.tcp is not None else None
+        if args.link is not None:
+            if address is not None:
+                raise ConfigError("--link: for a pty (--pty), not --tcp")
+            _check_link(args.link)
     except ConfigError as exc:
         from tools.term import error_line
 
@@ -188,6 +230,7 @@ def run(args: argparse.Namespace) -> int:
 
     received: list[int] = []
     serving = [False]
+    linked = [""]  # the pty --link points to, once made (removed at exit)
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         # Not threading.Event.set(): the handler runs on the main thread, and if that
@@ -213,6 +256,15 @@ def run(args: argparse.Namespace) -> int:
         except (TransportError, ConfigError) as exc:
             emit_folded([f"p3dx emulate: error: {exc}"], sys.stderr)  # wrapped at spaces
             return 1
+        if args.link is not None:
+            try:
+                _make_link(args.link, handle.url)
+                linked[0] = handle.url
+            except OSError as exc:
+                handle.close()
+                emit_folded([f"p3dx emulate: error: --link: cannot create {args.link}: "
+                             f"{exc.strerror or exc}"], sys.stderr)  # fmt: skip
+                return 1
         with handle, live_emulator(args, handle):
             handle.on_event(  # on a terminal a long event wraps at a space, not mid-word
                 lambda text: emit_folded([f"{time.strftime('%H:%M:%S')} {text}"], sys.stderr)
@@ -231,6 +283,8 @@ def run(args: argparse.Namespace) -> int:
                 "Ctrl-C to stop\n"
             )
             sys.stderr.flush()
+            if linked[0]:
+                emit_folded([f"p3dx emulate: {args.link} -> {handle.url}"], sys.stderr)
             serving[0] = not received
             try:
                 while serving[0]:
@@ -254,3 +308,5 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+        if args.link is not None and linked[0]:
+            _drop_link(args.link, linked[0])

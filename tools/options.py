@@ -363,8 +363,8 @@ WORLD_OPTIONS: tuple[Option, ...] = (
            "emulator: a W m x H m room centred on the origin for the sonar, e.g. 6x4 (not "
            "with --map)", metavar="WxH"),
     Option("map", ("--map",), to_map, None,
-           "emulator: walls and boxes for the sonar, in m (docs/emulator-map.md; not with "
-           "--room)", metavar="FILE"),
+           "emulator: walls and boxes for the sonar, in m, or a MobileSim/ARIA .map "
+           "(docs/emulator-map.md; not with --room)", metavar="FILE"),
     Option("pose", ("--pose",), to_pose, None,
            "emulator: the start pose in its world, x m, y m, heading deg (default 0,0,0)",
            metavar="X,Y,DEG"),
