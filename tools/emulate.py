@@ -265,10 +265,12 @@ def run(args: argparse.Namespace) -> int:
                 emit_folded([f"p3dx emulate: error: --link: cannot create {args.link}: "
                              f"{exc.strerror or exc}"], sys.stderr)  # fmt: skip
                 return 1
+
+        def on_event(text: str) -> None:  # on a terminal a long one wraps at a space
+            emit_folded([f"{time.strftime('%H:%M:%S')} {text}"], sys.stderr)
+
         with handle, live_emulator(args, handle):
-            handle.on_event(  # on a terminal a long event wraps at a space, not mid-word
-                lambda text: emit_folded([f"{time.strftime('%H:%M:%S')} {text}"], sys.stderr)
-            )
+            handle.on_event(on_event)
             print(handle.url, flush=True)
             odo = emulator.model.odometry_errors
             extras = (f"{odo.name} odometry, " if odo else "") + (
