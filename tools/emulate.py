@@ -27,8 +27,7 @@ def _epilog() -> str:
     return f"""{FAULTS_HELP}
 
 examples:
-  p3dx emulate                               a pty; its path is the first line
-  p3dx emulate --link /tmp/robot             and a fixed name for it
+  p3dx emulate --link /tmp/robot             a pty, also named /tmp/robot
   p3dx emulate --tcp :8101 --lockstep        then: --port localhost:8101
   p3dx emulate --faults estop=5-8 --room 6x4"""
 
