@@ -226,3 +226,43 @@ def test_cover_echo_on_an_80_column_terminal(presses: int, length: int) -> None:
         assert shown == [text], shown
     else:  # echoes that wrapped more than once are beyond reach: the line is still whole
         assert text in shown, shown
+
+
+@pytest.mark.parametrize("presses", [0, 1])
+@pytest.mark.parametrize("length", [77, 78, 79])
+def test_cover_echo_keeps_the_line_above(presses: int, length: int) -> None:
+    """A SIGINT with no echo (``kill -INT``, ``stty -echoctl``) or one echo, after a live
+    line out to the last column but one: the line above stays, the live line stays whole
+    on its row (cover_echo must not guess that the echo wrapped, and move up over the line
+    above when none came)."""
+    import io
+
+    from tools.term import StatusLine
+
+    out = io.StringIO()
+    line = StatusLine(out, enabled=True, width=79, min_interval_s=0.0)
+    text = "t " + "x" * (length - 2)
+    screen = Terminal(80)
+    screen.feed("$ p3dx track\n")
+    line.update(text)
+    screen.feed(out.getvalue() + "^C" * presses)
+    out.seek(0)
+    out.truncate()
+    line.cover_echo()
+    line.close()
+    screen.feed(out.getvalue() + "eight/fuzzy: stopped\n")
+    assert [ln for ln in screen.lines if ln] == ["$ p3dx track", text, "eight/fuzzy: stopped"]
+
+
+def test_cover_echo_writes_no_escape_to_a_dumb_terminal(monkeypatch: pytest.MonkeyPatch) -> None:
+    import io
+
+    from tools.term import StatusLine
+
+    monkeypatch.setenv("TERM", "dumb")
+    out = io.StringIO()
+    line = StatusLine(out, enabled=True, width=79, min_interval_s=0.0)
+    line.update("t " + "x" * 77)
+    line.cover_echo()
+    line.close()
+    assert "\x1b" not in out.getvalue()

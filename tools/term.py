@@ -162,13 +162,18 @@ class StatusLine:
             text = text()
         line = text[:width] if isinstance(text, str) else fit(text, width)
         pad = max(min(self._shown, width) - len(line), 0)
+        # a line out to the width leaves the cursor on its last character, not in the
+        # terminal's last column: the "^C" echoed there then stays on this row, never
+        # wraps, and covering it needs no guess whether an echo came (kill -INT, stty
+        # -echoctl: none)
+        back = "\b" if len(line) + pad >= width else ""
         # the state first: a Ctrl-C that lands in the write must still find the line to
         # clear (or to cover the echo of)
         self._shown = len(line)
-        self._col = len(line) + pad
+        self._col = len(line) + pad - len(back)
         self._drawn = given
         try:
-            self._stream.write("\r" + line + " " * pad + erase)
+            self._stream.write("\r" + line + " " * pad + erase + back)
             self._stream.flush()
         except (OSError, ValueError):
             self.enabled = False
@@ -200,20 +205,15 @@ class StatusLine:
         if not (self.enabled and self._shown and self._text):
             return
         width = self.width
-        col = self._col  # where the echo began: two columns, "^C"
-        if col + 2 <= width:  # inside the line: spaces to its end cover it (and more ^C)
+        col = self._col  # where the echo began: two columns, "^C"; never past width - 1
+        if col + 2 <= width or os.environ.get("TERM") == "dumb":
+            # inside the line: spaces to its end cover it (and more ^C); a dumb terminal
+            # gets no escape sequence
             self._shown = width
             self._draw(self._text)
             return
-        # it reached the terminal's last column ("C" there), or wrapped onto the next line
-        # ("^" in the last column, "C" below): erase the rest of the line, and first the
-        # row below and back up (ANSI EL and CUU, as every terminal since the VT100 has)
-        undo = "\r\x1b[K\x1b[A" if col >= width else ""
-        try:
-            self._stream.write(undo)
-        except (OSError, ValueError):
-            self.enabled = False
-            return
+        # it reached the terminal's last column ("C" there): erase the rest of the line
+        # (ANSI EL, as every terminal since the VT100 has)
         self._shown = 0
         self._draw(self._text, erase="\x1b[K")
 
