@@ -25,16 +25,19 @@ def pytest_cmdline_main(config: pytest.Config) -> None:
     """Default to ``-n 2`` (README's ``python -m pytest -q`` stays the one command).
 
     Runs before xdist's own hook, which turns ``numprocesses`` into workers. Not in a
-    worker, not with ``--pdb``, ``-s`` (a worker's output would not reach the terminal) or
-    ``--collect-only``, not when ``-n``/``--dist``/``--tx`` were given, and not without
-    xdist (``-p no:xdist``, or a venv without the extra).
+    worker, not with ``--pdb`` or ``--trace`` (a worker has no terminal to debug on), ``-s``
+    or ``--setup-show``/``--setup-plan``/``--setup-only`` (a worker's output would not
+    reach the terminal) or ``--collect-only``, not when ``-n``/``--dist``/``--tx`` were
+    given, and not without xdist (``-p no:xdist``, or a venv without the extra).
     """
     import os
 
     if not config.pluginmanager.hasplugin("xdist") or os.environ.get("PYTEST_XDIST_WORKER"):
         return
     opt = config.option
-    if hasattr(config, "workerinput") or opt.usepdb or opt.collectonly or opt.capture == "no":
+    here = (opt.usepdb, opt.trace, opt.collectonly, opt.capture == "no", opt.setupshow,
+            opt.setupplan, opt.setuponly)  # fmt: skip
+    if hasattr(config, "workerinput") or any(here):
         return
     if opt.numprocesses is None and opt.dist == "no" and not opt.tx:
         opt.numprocesses = WORKERS
