@@ -392,3 +392,21 @@ def test_step_chunks_gives_the_floats_of_one_step_per_chunk(
                 expected.append([getattr(ref, a) for a in _STATE])
         assert seen == expected
         assert [getattr(fused, a) for a in _STATE] == [getattr(ref, a) for a in _STATE]
+
+
+def test_a_subnormal_command_gives_the_floats_of_one_substep_at_a_time() -> None:
+    """RVEL 2.2e-313 rad/s (through the Python API): a stage's dw * h / 2 is subnormal,
+    where halving after the product rounds twice; the velocity loop and the sub-step must
+    still agree bit for bit."""
+    fast, slow = (
+        RobotModel("laser", pose=(0.1, -0.2, 3.0)),
+        RobotModel("laser", pose=(0.1, -0.2, 3.0)),
+    )
+    for m in (fast, slow):
+        m.command_velocity(0.0)
+        m.command_rotation(2.2250738585e-313)
+    for _ in range(42):
+        fast.step(0.1)
+        for _ in range(20):
+            slow._substep(0.1 / 20)
+    assert [getattr(fast, a).hex() for a in _STATE] == [getattr(slow, a).hex() for a in _STATE]

@@ -629,7 +629,10 @@ class RobotModel:
             a = racc if (w0 == 0.0 or (dw1 > 0.0) == (w0 > 0.0)) else rdec
             dw1 = a if dw1 > a else -a if dw1 < -a else dw1
             # stage 2
-            u2, w2, th2 = u0 + du1 * h / 2, w0 + dw1 * h / 2, th0 + w0 * h / 2
+            # x * (h / 2), not (x * h) / 2: the same but where x * h / 2 is subnormal,
+            # and then the halving rounds twice (the velocity loop's hh = h / 2)
+            hh = h / 2
+            u2, w2, th2 = u0 + du1 * hh, w0 + dw1 * hh, th0 + w0 * hh
             du2 = (t3 * w2 * w2 - t4 * u2 + u_ref) / t1
             a = acc if (u2 == 0.0 or (du2 > 0.0) == (u2 > 0.0)) else dec
             du2 = a if du2 > a else -a if du2 < -a else du2
@@ -637,7 +640,7 @@ class RobotModel:
             a = racc if (w2 == 0.0 or (dw2 > 0.0) == (w2 > 0.0)) else rdec
             dw2 = a if dw2 > a else -a if dw2 < -a else dw2
             # stage 3
-            u3, w3, th3 = u0 + du2 * h / 2, w0 + dw2 * h / 2, th0 + w2 * h / 2
+            u3, w3, th3 = u0 + du2 * hh, w0 + dw2 * hh, th0 + w2 * hh
             du3 = (t3 * w3 * w3 - t4 * u3 + u_ref) / t1
             a = acc if (u3 == 0.0 or (du3 > 0.0) == (u3 > 0.0)) else dec
             du3 = a if du3 > a else -a if du3 < -a else du3
@@ -810,8 +813,8 @@ class RobotModel:
             else:
                 n = max(1, ceil(dt / substep_s - 1e-9))
                 h = dt / n
-                # (x * h) / 2 == x * (h / 2) exactly (halving is exact in binary floating
-                # point), and 2.0 * x == 2 * x: the same floats with fewer operations
+                # x * (h / 2), as _substep has it (halving h is exact; halving x * h is not
+                # where that is subnormal), and 2.0 * x == 2 * x: fewer operations
                 hh = h / 2
             for _ in range(n):
                 u0, w0, th0 = u, w, th
