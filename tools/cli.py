@@ -113,7 +113,7 @@ class _Parser(argparse.ArgumentParser):
         line = usage_line(f"{self.prog}: error: ", message)
         self.exit(2, "\n".join(narrow_fold(line, sys.stderr)) + "\n")
 
-    def parse_known_args(self, args=None, namespace=None):  # type: ignore[no-untyped-def,override]
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[no-untyped-def]
         ns, extras = super().parse_known_args(args, namespace)
         if extras and self.prog != "p3dx":
             self.error(self.unknown_text(extras))

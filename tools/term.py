@@ -428,7 +428,7 @@ def cli_message(
         text = re.sub(r"/dev/pts/\d+: ", "", text)
         text = re.sub(r"/dev/pts/\d+", "the built-in emulator", text)
     room = width - lead
-    if not cut or getattr(args, "verbose", 0) or len(text) <= room:
+    if not cut or getattr(args, "verbose", False) or len(text) <= room:
         return text
     more = " (-v: more)"
     opened = re.match(r"^cannot (\w+) (\S+): (.*)$", text)

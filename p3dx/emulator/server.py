@@ -1095,7 +1095,8 @@ class Emulator:
     def sip(self) -> MotorSIP:
         """The SIP for the current state: fields 1–23, 16-bit wrapped XPOS/YPOS, THPOS 0–4095."""
         moving, head, sonar, tail = self._sip_values()
-        return MotorSIP(*head, sonar, moving, *tail)
+        # (positional, in field order: mypy cannot count the fields of the two tuples)
+        return MotorSIP(*head, sonar, moving, *tail)  # type: ignore[arg-type,call-arg]
 
     def _sip_packet(self) -> bytes:
         """``encode_sip(self.sip())``, the same bytes, in one struct pack per SIP (no

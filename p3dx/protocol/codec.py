@@ -49,6 +49,7 @@ def checksum(body: Buffer) -> int:
     byte. Returns 0..65535; it goes on the wire high byte first.
     """
     n = len(body)
+    total: int  # (the struct's words are ints; unpack_from is typed Any)
     if n <= MAX_BODY:  # (one struct call; see _WORDS)
         total = sum(_WORDS[n >> 1].unpack_from(body)) & 0xFFFF
     else:
@@ -315,7 +316,7 @@ def vel2_split(value: int) -> tuple[int, int]:
 def _checksum_ok(buf: bytearray, start: int, end: int) -> bool:
     """True if the framed packet ``buf[start:end]`` carries the right checksum."""
     blen = end - start - 5  # (one struct call on the buffer, no slice: see _WORDS)
-    cs = sum(_WORDS[blen >> 1].unpack_from(buf, start + 3)) & 0xFFFF
+    cs: int = sum(_WORDS[blen >> 1].unpack_from(buf, start + 3)) & 0xFFFF
     if blen & 1:
         cs ^= buf[end - 3]
     return cs == (buf[end - 2] << 8) | buf[end - 1]

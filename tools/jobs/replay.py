@@ -520,7 +520,8 @@ def _end_time(times: Sequence[float], plan: Any) -> float:
     """When the offline loop sees its last state: the run's end, one cycle after the last
     replayed one at the earliest, so the loop completes as on the run (not a stale-SIP stop,
     which a later time would be by the robot's clock)."""
-    return max(plan.duration_s, (times[-1] if times else 0.0) + _CYCLE_S)
+    duration_s: float = plan.duration_s
+    return max(duration_s, (times[-1] if times else 0.0) + _CYCLE_S)
 
 
 class _LogPort:
