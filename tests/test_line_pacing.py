@@ -5,12 +5,16 @@ log.csv.
 
 Both sides switch to 115200 so a paced cycle costs 7.7 ms of wire time (at 9600 it would be
 93 ms, 40 s per run); the six paced runs go three at a time, since they mostly wait on the
-line. A paced run cannot be quicker than its SIPs' wire time, which shows pacing was on.
+line, each in its own process: sharing one GIL, a run's client could be starved for longer
+than the lockstep emulator waits for a cycle's end (1 s), and the emulator would move on
+without its command. A paced run cannot be quicker than its SIPs' wire time, which shows
+pacing was on.
 """
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -31,8 +35,8 @@ COMMANDED = ("u_ref_m_s", "w_ref_rad_s", "u_cmd_m_s", "w_cmd_rad_s")
 def _run(base: Path, traj: str, ctrl: str, pace: bool) -> TrackResult:
     link = LinkSettings(lockstep=True, pace=pace, switch_baud=RATE)
     out = base / f"{traj}-{ctrl}-{'paced' if pace else 'unpaced'}"
-    # Three paced runs share this process's GIL: a generous wall-clock stale limit keeps a
-    # scheduling hiccup from ending a run; lockstep results do not depend on it.
+    # A generous wall-clock stale limit keeps a scheduling hiccup on a busy machine from
+    # ending a run; lockstep results do not depend on it.
     settings = TrackSettings(link=link, trajectory=traj, controller=ctrl, out=out, stale_s=5.0)
     return run_track(settings)
 
@@ -57,7 +61,8 @@ def _sip_bytes(capture: Path) -> int:
 def test_paced_and_unpaced_lockstep_runs_command_the_same(tmp_path: Path) -> None:
     jobs = [(t, c) for t in EXPERIMENTS for c in CONTROLLERS]
     unpaced = {job: _run(tmp_path, *job, pace=False) for job in jobs}
-    with ThreadPoolExecutor(max_workers=3, thread_name_prefix="p3dx-test-paced") as pool:
+    spawn = multiprocessing.get_context("spawn")  # (no fork of a threaded pytest process)
+    with ProcessPoolExecutor(max_workers=3, mp_context=spawn) as pool:
         futures = {job: pool.submit(_run, tmp_path, *job, True) for job in jobs}
         paced = {job: f.result() for job, f in futures.items()}
     for job in jobs:
