@@ -1022,18 +1022,24 @@ class ArcosClient:
             LinkLostError: none arrived in time, or the link is lost (a TimeoutError).
             NotConnectedError: the client is closed.
         """
-        latest = self._latest
-        if (
-            latest is not None
-            and latest.seq > after
-            and not self._closed
-            and (self._link_lost is None)
-        ):
-            return latest
-        end = time.monotonic() + max(0.0, timeout_s)
-        gate = _thread_gate()  # (the thread's own: the same one on every round)
+        end = 0.0
+        gate: _PipeGate | _LockGate | None = None
         waiters = self._waiters
         while True:
+            # The look (at the call, and after each wake-up: the usual one is the SIP
+            # awaited), before any gate is registered; the conditions are looked at again,
+            # one by one, once it is.
+            latest = self._latest
+            if (
+                latest is not None
+                and latest.seq > after
+                and not self._closed
+                and (self._link_lost is None)
+            ):
+                return latest
+            if gate is None:
+                end = time.monotonic() + max(0.0, timeout_s)
+                gate = _thread_gate()  # (the thread's own: the same one on every round)
             # Register first, then look: a SIP published after the look opens this gate
             # (the reader takes the list after publishing), so no wake-up is lost.
             waiters.append(gate)
@@ -1055,17 +1061,6 @@ class ArcosClient:
                     f"{self.url}: no SIP within {timeout_s:.3g} s (last one {age:.2f} s ago)"
                 )
             gate.wait(left)
-            # Woken: look before registering again (the usual wake-up is the SIP awaited;
-            # the conditions are the fast path's above); else drop the gate and go round.
-            latest = self._latest
-            if (
-                latest is not None
-                and latest.seq > after
-                and not self._closed
-                and (self._link_lost is None)
-            ):
-                self._drop_gate(gate)
-                return latest
             self._drop_gate(gate)  # (gone already when the waker took it)
 
     def _drop_gate(self, gate: _PipeGate | _LockGate) -> None:

@@ -18,7 +18,7 @@ from types import FrameType
 from p3dx.errors import ConfigError, TransportError
 from tools.export import add_live_option, live_emulator
 from tools.options import WORLD_OPTIONS, add_options
-from tools.term import emit_folded
+from tools.term import column_0, emit_folded
 
 
 def _epilog() -> str:
@@ -299,12 +299,8 @@ def run(args: argparse.Namespace) -> int:
                         return 1
             except _StopServing:
                 pass
-        try:  # on a terminal, over the "^C" it echoed
-            start = "\r" if sys.stderr.isatty() else ""
-        except (AttributeError, ValueError):
-            start = ""
-        print(start + "\n".join(counter_lines(emulator.counters.as_dict())), file=sys.stderr,
-              flush=True)  # fmt: skip
+        column_0(sys.stderr)  # on a terminal, over the "^C" it echoed
+        print("\n".join(counter_lines(emulator.counters.as_dict())), file=sys.stderr, flush=True)
         return 0
     finally:
         for s, handler in previous.items():

@@ -7,6 +7,7 @@ their results and callbacks, and the command modules print with these.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -55,11 +56,15 @@ def fold(line: str, stream: IO[str] | None = None) -> list[str]:
     (one column to spare) with the rest indented, so a run's outcome or a warning is never
     cut and never crosses the edge; elsewhere (a file, a pipe) the one line as it is."""
     out = sys.stderr if stream is None else stream
+    return wrap(line, max(terminal_width(out) - 1, 20)) if _is_tty(out) else [line]
+
+
+def _is_tty(stream: IO[str]) -> bool:
+    """``stream`` is a terminal (False for a file, a pipe, a closed or odd stream)."""
     try:
-        tty = out.isatty()
+        return stream.isatty()
     except (AttributeError, ValueError):
-        tty = False
-    return wrap(line, max(terminal_width(out) - 1, 20)) if tty else [line]
+        return False
 
 
 def fit(parts: Sequence[str], width: int, sep: str = "  ") -> str:
@@ -706,13 +711,7 @@ def narrow_fold(line: str, stream: IO[str] | None = None) -> list[str]:
     whole: wrapped at spaces, the rest indented, instead of broken mid-word at the edge;
     on an 80-column terminal, and to a file or a pipe, the one line as it is."""
     out = sys.stderr if stream is None else stream
-    try:
-        tty = out.isatty()
-    except (AttributeError, ValueError):
-        tty = False
-    if not tty or len(line) <= terminal_width(out):
-        return [line]
-    return wrap(line, max(terminal_width(out) - 1, 20))
+    return fold(line, out) if len(line) > terminal_width(out) else [line]
 
 
 def column_0(stream: IO[str] | None = None) -> None:
@@ -720,11 +719,9 @@ def column_0(stream: IO[str] | None = None) -> None:
     ``^C`` a terminal echoed (or anything else left on the line), never after it. Where
     the cursor is already there, as it is but after a Ctrl-C, nothing changes."""
     out = sys.stderr if stream is None else stream
-    try:
-        if out.isatty():
+    if _is_tty(out):
+        with contextlib.suppress(OSError, ValueError):
             out.write("\r")
-    except (AttributeError, ValueError, OSError):
-        pass
 
 
 def failed_run(
@@ -747,11 +744,7 @@ def error_line(command: str, message: str, code: int = EXIT_USAGE, width: int = 
     """
     prefix = f"p3dx {command}: error: "
     text = " ".join(printable(message).split())
-    try:
-        tty = sys.stderr.isatty()
-    except (AttributeError, ValueError):
-        tty = False
-    line = usage_line(prefix, text, width) if tty else prefix + text
+    line = usage_line(prefix, text, width) if _is_tty(sys.stderr) else prefix + text
     column_0(sys.stderr)
     emit(narrow_fold(line, sys.stderr), sys.stderr)
     return code

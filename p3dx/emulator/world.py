@@ -99,7 +99,7 @@ def _parse_aria_map(lines: list[str], name: str) -> World:
         try:
             nums = [float(v) / 1000.0 for v in line.split()]
         except ValueError:
-            raise ConfigError(f"map {name} line {lineno}: LINES takes x0 y0 x1 y1 in mm") from None
+            nums = []  # not numbers: the error below
         if len(nums) != 4 or not all(math.isfinite(v) for v in nums):
             raise ConfigError(f"map {name} line {lineno}: LINES takes x0 y0 x1 y1 in mm")
         if (nums[0], nums[1]) != (nums[2], nums[3]):  # a zero-length line echoes nothing
